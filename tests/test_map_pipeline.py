@@ -62,3 +62,24 @@ def test_simulated_providers_refuse_a_real_capture(team_shared, tmp_path):
     config.viz.enabled = False
     with pytest.raises(ValueError, match="synthetic world"):
         build_map(config)
+
+
+def majority_label(obj) -> str | None:
+    return obj.labels.most_common(1)[0][0] if obj.labels else None
+
+
+@pytest.mark.slow
+def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_shared, tmp_path):
+    """All 200 real frames of the team's 7-Scenes excerpt, the default config (stride 5)."""
+    capture = tmp_path / "kitchen"
+    assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(capture)]) == 0
+    config = MapConfig(capture=capture, out=tmp_path / "run")
+    config.perception.yolox_depth.yolox.model_path = str(team_shared / "models" / "yolox_nano.onnx")
+    result = build_map(config)
+    labels = [majority_label(o) for o in result.objects]
+    assert labels.count("dining table") == 1, labels
+    assert labels.count("chair") >= 2, labels
+    assert labels.count("cup") >= 1, labels
+    cup = next(o for o in result.objects if majority_label(o) == "cup")
+    assert max(cup.extent()) < 0.4  # a mug-sized object, not the table top it stands on
+    assert (tmp_path / "run" / "map.rrd").exists() and (tmp_path / "run" / "objects.json").exists()

@@ -18,6 +18,7 @@ from backend.perception.depth_segments import (
     RgbdSegmentConfig,
     depth_edges,
     dominant_depth_mode,
+    make_masks_exclusive,
     refine_box,
     rgbd_segments,
 )
@@ -207,6 +208,23 @@ def test_rgbd_segments_skip_claimed_pixels_and_detector_segmenter():
     assert len(rest) == 1 and rest[0].label is None  # the wall around the box
     assert not (rest[0].mask & dets[0].mask).any()
     assert rest[0].mask.sum() > 0.8 * (frame.depth_m == 3.0).sum()
+
+
+def test_exclusive_masks_give_shared_pixels_to_the_smaller_mask():
+    table = np.zeros((40, 60), dtype=bool)
+    table[10:40, :] = True
+    mug = np.zeros_like(table)
+    mug[5:20, 20:30] = True  # stands on the table: its lower part lies inside the table's mask
+    boxes = [BoxDetection((0, 10, 60, 40), 0.8, 60), BoxDetection((20, 5, 30, 20), 0.6, 41)]
+    (b_table, m_table), (b_mug, m_mug) = make_masks_exclusive([(boxes[0], table), (boxes[1], mug)], 0.3)
+    assert b_table is boxes[0] and b_mug is boxes[1]  # input order kept
+    assert (m_mug == mug).all()
+    assert not (m_table & mug).any() and m_table.sum() == table.sum() - (table & mug).sum()
+    # A mask that would keep less than the fraction (a box around the mug only) is dropped.
+    around_mug = mug.copy()
+    around_mug[5:21, 19:31] = True
+    kept = make_masks_exclusive([(boxes[0], around_mug), (boxes[1], mug)], 0.3)
+    assert [b for b, _ in kept] == [boxes[1]]
 
 
 def test_missing_onnxruntime_message(monkeypatch):

@@ -270,6 +270,28 @@ def rgbd_segments(
     return detections
 
 
+def make_masks_exclusive(
+    refined: list[tuple[BoxDetection, np.ndarray]], min_kept_fraction: float
+) -> list[tuple[BoxDetection, np.ndarray]]:
+    """Give each pixel to the smallest refined mask covering it, in the input order otherwise.
+
+    Depth refinement grows a table's mask over the mug standing on it (no depth jump at the
+    contact), so without this the mug's points lie inside the table's and fusion merges them.
+    A mask that keeps less than `min_kept_fraction` of its pixels was mostly another object's
+    and is dropped.
+    """
+    order = sorted(range(len(refined)), key=lambda i: int(refined[i][1].sum()))
+    taken: np.ndarray | None = None
+    kept: dict[int, np.ndarray] = {}
+    for i in order:
+        mask = refined[i][1]
+        own = mask if taken is None else mask & ~taken
+        if own.any() and own.sum() >= min_kept_fraction * mask.sum():
+            kept[i] = own
+            taken = own.copy() if taken is None else taken | own
+    return [(refined[i][0], kept[i]) for i in range(len(refined)) if i in kept]
+
+
 @dataclass
 class DetectorSegmenterConfig:
     """The embedded default segmenter: YOLOX boxes refined with depth, plus RGB-D segments."""
@@ -282,6 +304,10 @@ class DetectorSegmenterConfig:
     """Class-agnostic segments for what the detector misses."""
     rgbd_segments: bool = True
     """Add the class-agnostic RGB-D segments (False: detector objects only)."""
+    exclusive_masks: bool = True
+    """A pixel covered by several refined masks goes to the smallest one (see `make_masks_exclusive`)."""
+    min_kept_fraction: float = 0.3
+    """With exclusive masks, a mask left with less than this fraction of its pixels is dropped."""
 
 
 class DetectorSegmenter(Segmenter):
@@ -303,12 +329,16 @@ class DetectorSegmenter(Segmenter):
         box_edges = edges
         if self.config.refine.color_edge_lab > 0:
             box_edges = edges | color_edges(frame.rgb, self.config.refine.color_edge_lab)
-        detections = []
-        claimed = np.zeros(frame.depth_m.shape, dtype=bool)
+        refined = []
         for box in self.detector.detect(frame.rgb):
             mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics.fx, self.config.refine)
-            if mask is None:
-                continue
+            if mask is not None:
+                refined.append((box, mask))
+        if self.config.exclusive_masks:
+            refined = make_masks_exclusive(refined, self.config.min_kept_fraction)
+        detections = []
+        claimed = np.zeros(frame.depth_m.shape, dtype=bool)
+        for box, mask in refined:
             claimed |= mask
             detections.append(
                 Detection(mask=mask, box_xyxy=mask_box(mask), confidence=box.score, label=box.label, source="yolox+depth")

@@ -127,7 +127,7 @@ def test_threshold_just_below_and_above_delta_sim(cosine: float, expected_object
 
 
 def test_embedding_is_averaged_by_observation_count_and_bookkeeping_accumulates() -> None:
-    m = ObjectMap(FusionConfig(top_k_crops=2))
+    m = ObjectMap(FusionConfig(top_k_crops=2, keep_detector_labels_apart=False))
     cloud = grid(10, 10)
     for frame, (conf, label) in enumerate([(0.5, "cup"), (0.9, "mug"), (0.7, "cup")]):
         m.integrate([local(cloud, E1, conf, frame, label, {7: 10})], frame)
@@ -139,6 +139,21 @@ def test_embedding_is_averaged_by_observation_count_and_bookkeeping_accumulates(
     assert obj.labels == {"cup": 2, "mug": 1}
     assert obj.gt_votes == {7: 30, 8: 1}
     assert (obj.first_frame, obj.last_frame) == (0, 3)
+
+
+def test_a_labelled_local_object_only_joins_objects_of_its_label_or_without_labels() -> None:
+    table, mug = grid(30, 30), grid(10, 10, x0=10)  # the mug's points lie on the table's
+    m = ObjectMap()
+    m.integrate([local(table, label="dining table")], 0)
+    assert m.integrate([local(mug, label="cup")], 1) == [1]  # a different label: a new object
+    assert m.integrate([local(mug, label="cup")], 2) == [1]  # its own label: merges
+    assert m.integrate([local(mug)], 3) in ([0], [1])  # unlabelled segments may join either
+    unlabelled = ObjectMap()
+    unlabelled.integrate([local(table)], 0)
+    assert unlabelled.integrate([local(mug, label="cup")], 1) == [0]  # no label votes yet: a candidate
+    literal = ObjectMap(FusionConfig(keep_detector_labels_apart=False))
+    literal.integrate([local(table, label="dining table")], 0)
+    assert literal.integrate([local(mug, label="cup")], 1) == [0]
 
 
 def test_segments_of_one_frame_do_not_merge_with_each_other_by_default() -> None:

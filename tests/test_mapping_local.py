@@ -154,3 +154,16 @@ def test_bad_detections_are_rejected() -> None:
         extract_local_objects(f, [det], PLAIN, SampleConfig())
     with pytest.raises(ValueError, match="min_depth_m"):
         LocalExtractionConfig(min_depth_m=3.0, max_depth_m=2.0)
+
+
+def test_large_masks_are_sampled_on_a_regular_pixel_grid() -> None:
+    mask = rect(0, 0, 80, 60)  # 4800 pixels
+    depth = np.full((K.height, K.width), PLANE_DEPTH)
+    config = LocalExtractionConfig(mask_erosion_px=0, outlier_method="none", max_mask_pixels=1200)
+    obj = extract_local_objects(frame(depth), [detection(mask)], config, SampleConfig())[0]
+    # step ceil(sqrt(4800 / 1200)) = 2: every second row and column, exactly the analytic points there
+    every_other = np.zeros_like(mask)
+    every_other[::2, ::2] = True
+    np.testing.assert_allclose(sort_rows(obj.points), sort_rows(analytic_points(every_other, PLANE_DEPTH)), atol=1e-9)
+    unlimited = LocalExtractionConfig(mask_erosion_px=0, outlier_method="none", max_mask_pixels=0)
+    assert len(extract_local_objects(frame(depth), [detection(mask)], unlimited, SampleConfig())[0].points) == 4800

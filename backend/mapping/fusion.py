@@ -30,6 +30,14 @@ Two things in the paper do not agree, and this module follows Algorithm 1:
   gate recall went from 0.35 to 0.54 there (the rest was depth range, see the pipeline) and no
   object merged into its support. delta_sim = 0.45 is kept as the threshold on the sum.
 
+With detector labels (the YOLOX default; SAM and the simulated segmenter give none), a labelled
+local object is a candidate only for global objects without label votes or whose most frequent
+label is its own (`keep_detector_labels_apart`). Without it the cups of the 7-Scenes kitchen
+ended in the table: a mug's mask reaches the table top around its base, theta_spa against the
+table reached 0.3-0.5 and theta_sem (0.8-0.9 for "cup" against "dining table" with the
+appearance-and-label embedding) did not separate them; once one view had merged, the table held
+mug-shaped points and every later view of the mug overlapped it at 0.7-0.97.
+
 Within one frame, local objects are matched in order against the objects that existed before
 the frame (Algorithm 1 iterates over O_{t-1}); objects already grown by an earlier local object
 of the same frame are matched in their grown state. Objects created in the frame are not
@@ -72,6 +80,8 @@ class FusionConfig:
     """Only global objects with theta_spa > 0 and >= min_overlap_ratio are candidates (False: Algorithm 1 read literally)."""
     min_overlap_ratio: float = 0.1
     """Smallest theta_spa (share of the local points within delta_nn) that makes a global object a candidate."""
+    keep_detector_labels_apart: bool = True
+    """A local object with a detector label is no candidate for a global object whose most frequent label differs."""
     max_points_per_object: int = 20000
     """Cap on a global object's points after each re-downsampling, a seeded random subset (0 = no cap)."""
     top_k_crops: int = 5
@@ -152,7 +162,9 @@ class _Geometry:
 
     def kdtree(self) -> cKDTree:
         if self.tree is None:
-            self.tree = cKDTree(self.points)
+            # Trees are rebuilt after every merge and queried a few times: the faster,
+            # unbalanced build wins (3.5 vs 6.7 ms for 20k points, queries equally fast).
+            self.tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
         return self.tree
 
 
@@ -229,12 +241,13 @@ class ObjectMap:
         """The nearest-neighbour radius between two of the map's objects, metres."""
         return float(self.policy.nn_radius(self.geometry(id_a).sqrt_diag, np.array([self.geometry(id_b).sqrt_diag]))[0])
 
-    def overlap_ratio(self, query_id: int, target_id: int) -> float:
-        """Fraction of `query_id`'s points within the nn radius of `target_id`'s points."""
-        return _ratio_to(self.get(query_id).points, self.geometry(target_id), self.nn_radius(query_id, target_id))
+    def overlap_ratio(self, query_id: int, target_id: int, min_radius_m: float = 0.0) -> float:
+        """Fraction of `query_id`'s points within the nn radius (at least `min_radius_m`) of `target_id`'s points."""
+        radius = max(self.nn_radius(query_id, target_id), min_radius_m)
+        return _ratio_to(self.get(query_id).points, self.geometry(target_id), radius)
 
-    def near_pairs(self) -> list[tuple[int, int]]:
-        """Pairs (a, b), a < b, whose boxes overlap once grown by their nn radius."""
+    def near_pairs(self, min_radius_m: float = 0.0) -> list[tuple[int, int]]:
+        """Pairs (a, b), a < b, whose boxes overlap once grown by their nn radius (at least `min_radius_m`)."""
         ids = list(self._objects)
         if len(ids) < 2:
             return []
@@ -242,7 +255,7 @@ class ObjectMap:
         lo = np.stack([g.lo for g in geos])
         hi = np.stack([g.hi for g in geos])
         sd = np.array([g.sqrt_diag for g in geos])
-        radius = np.stack([self.policy.nn_radius(s, sd) for s in sd])
+        radius = np.maximum(np.stack([self.policy.nn_radius(s, sd) for s in sd]), min_radius_m)
         touching = np.all(
             (lo[:, None, :] - radius[:, :, None] <= hi[None, :, :]) & (hi[:, None, :] + radius[:, :, None] >= lo[None, :, :]),
             axis=2,
@@ -259,7 +272,7 @@ class ObjectMap:
         result: list[int] = []
         for index, local in enumerate(local_objects):
             points, embedding = self._check_local(local, index)
-            best_row = self._best_match(points, embedding, rows)
+            best_row = self._best_match(points, embedding, rows, local.label)
             if best_row is None:
                 obj = self._create(local, points, embedding, frame_index)
                 if self.config.match_objects_created_this_frame:
@@ -287,13 +300,23 @@ class ObjectMap:
     def _candidate_rows(self, ids: list[int]) -> _CandidateRows:
         return _CandidateRows.build(ids, [self.geometry(i) for i in ids], [self._objects[i].embedding for i in ids])
 
-    def _best_match(self, points: np.ndarray, embedding: np.ndarray, rows: _CandidateRows) -> Optional[int]:
+    def _label_allows(self, label: Optional[str], object_id: int) -> bool:
+        if label is None or not self.config.keep_detector_labels_apart:
+            return True
+        votes = self._objects[object_id].labels
+        return not votes or votes.most_common(1)[0][0] == label
+
+    def _best_match(
+        self, points: np.ndarray, embedding: np.ndarray, rows: _CandidateRows, label: Optional[str] = None
+    ) -> Optional[int]:
         if len(rows.ids) == 0:
             return None
         lo_l, hi_l = points.min(axis=0), points.max(axis=0)
         sqrt_diag_l = float(np.sqrt(np.linalg.norm(hi_l - lo_l)))
         radius = self.policy.nn_radius(sqrt_diag_l, rows.sqrt_diag)
         near = np.all((rows.lo - radius[:, None] <= hi_l) & (rows.hi + radius[:, None] >= lo_l), axis=1)
+        if label is not None and self.config.keep_detector_labels_apart:
+            near &= np.array([self._label_allows(label, i) for i in rows.ids])
         spatial = np.zeros(len(rows.ids))
         for r in np.flatnonzero(near):
             spatial[r] = _ratio_to(points, rows.geometry[r], float(radius[r]))

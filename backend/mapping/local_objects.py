@@ -62,6 +62,9 @@ class LocalExtractionConfig:
     """Search radius, metres, for Open3D's remove_radius_outlier."""
     radius_min_points: int = 5
     """Cells with fewer neighbours within radius_m are removed (radius)."""
+    max_mask_pixels: int = 30000
+    """Masks with more valid pixels are sampled on a regular pixel grid down to about this many before
+    back-projection (0 = all): a wall or floor fills 10^5 pixels that its coarse dynamic voxel averages away."""
     max_points: int = 5000
     """Cap on a local object's points after downsampling, a seeded random subset (0 = no cap; ConceptGraphs: 5000)."""
     keep_crop_pixels: bool = True
@@ -78,7 +81,7 @@ class LocalExtractionConfig:
             raise ValueError(f"unknown outlier_method {self.outlier_method!r}")
         if not 0.0 < self.dbscan_cell_eps_fraction <= 1.0:
             raise ValueError(f"LocalExtractionConfig.dbscan_cell_eps_fraction must be in (0, 1], got {self.dbscan_cell_eps_fraction}")
-        for name in ("mask_erosion_px", "min_points", "crop_padding_px", "max_points"):
+        for name in ("mask_erosion_px", "min_points", "crop_padding_px", "max_points", "max_mask_pixels"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LocalExtractionConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -198,6 +201,10 @@ def extract_local_objects(
         vs, us = np.nonzero(window)
         if len(us) < max(config.min_points, 1):
             continue
+        if config.max_mask_pixels and len(us) > config.max_mask_pixels:
+            step = int(np.ceil(np.sqrt(len(us) / config.max_mask_pixels)))
+            on_grid = (vs % step == 0) & (us % step == 0)
+            vs, us = vs[on_grid], us[on_grid]
         us, vs = us + bx0, vs + by0
         points = frame.T_map_camera.apply(frame.intrinsics.backproject(us, vs, depth[vs, us]))
         colors = frame.rgb[vs, us].astype(np.float32) / 255.0

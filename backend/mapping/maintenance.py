@@ -4,8 +4,12 @@
   (ConceptGraphs: eps 0.1 m at 0.025 m voxels, i.e. 4 voxels), clustered on grid cells of
   eps / 2 as in local extraction (a wall of ~200k points took 1 s per pass on points);
 - merge: fold together objects that grew to overlap, i.e. whose nearest-neighbour ratio (either
-  way, with the map's own nn radius) exceeds `merge_overlap_ratio` AND whose embeddings' cosine
-  exceeds `merge_min_cosine` (ConceptGraphs: merge_overlap_thresh 0.7, merge_visual_sim_thresh 0.7);
+  way, with the map's own nn radius but at least `merge_min_radius_m`) exceeds
+  `merge_overlap_ratio` AND whose embeddings' cosine exceeds `merge_min_cosine` (ConceptGraphs:
+  merge_overlap_thresh 0.7, merge_visual_sim_thresh 0.7). The radius floor is for odometry
+  drift: after a full lap of the synthetic office (107 s, its LIO drift model) a desk seen again
+  came out 3-4 cm from where the first pass put it, beyond a desk's dynamic nn radius (1.4 cm),
+  so fusion started a second desk; 70% of one copy's points lie within 5 cm of the other;
 - drop: remove objects observed fewer than `min_observations` times (ConceptGraphs:
   obj_min_detections 3); only at the end, since a new object has had no chance to be seen again.
   A count means different things at different frame strides, so the threshold is also given in
@@ -59,6 +63,8 @@ class MaintenanceConfig:
     """Merge a pair when the nn-ratio of either object against the other exceeds this."""
     merge_min_cosine: float = 0.7
     """... and the cosine of their embeddings exceeds this."""
+    merge_min_radius_m: float = 0.05
+    """The merge test's nn radius is at least this, metres: odometry drift between two passes displaces a re-seen object."""
     merge_max_rounds: int = 5
     """Merge passes per run (each object merges at most once per pass; later passes catch chains)."""
     min_observations: int = 3
@@ -119,11 +125,12 @@ def merge_overlapping_objects(object_map: ObjectMap, config: MaintenanceConfig) 
     merges: list[tuple[int, int]] = []
     for _ in range(max(config.merge_max_rounds, 1)):
         scored = []
-        for a, b in object_map.near_pairs():
+        radius = config.merge_min_radius_m
+        for a, b in object_map.near_pairs(radius):
             cosine = float(object_map.get(a).embedding @ object_map.get(b).embedding)
             if cosine <= config.merge_min_cosine:
                 continue
-            overlap = max(object_map.overlap_ratio(a, b), object_map.overlap_ratio(b, a))
+            overlap = max(object_map.overlap_ratio(a, b, radius), object_map.overlap_ratio(b, a, radius))
             if overlap > config.merge_overlap_ratio:
                 scored.append((overlap, a, b))
         if not scored:

@@ -23,7 +23,7 @@ import numpy as np
 from backend.export.objects import save_objects
 from backend.ingest.capture_reader import CaptureReadStats, CaptureReaderConfig, CaptureReader
 from backend.ingest.frames import PosedFrame
-from backend.mapping.fusion import FusionConfig, make_object_map
+from backend.mapping.fusion import FusionConfig, FusionStats, make_object_map
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
 from backend.mapping.objects import MapObject
@@ -71,6 +71,8 @@ class MapResult:
     world: World | None = None
     seen_pixels_any_depth: Counter = field(default_factory=Counter)
     """Simulation only: like `seen_pixels` but over all pixels, whatever their depth."""
+    fusion_stats: FusionStats = field(default_factory=FusionStats)
+    """Fusion's counters summed over the capture (merges, new objects, nearest-neighbour tests)."""
 
 
 def load_world_beside(capture: Path) -> World | None:
@@ -162,4 +164,5 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     if viz is not None:
         viz.log_objects(objects, last_frame, final=True)
         viz.close()
-    return MapResult(objects, frames, reader.stats, seen_pixels, dict(seconds), out, world, seen_any_depth)
+    return MapResult(objects, frames, reader.stats, seen_pixels, dict(seconds), out, world, seen_any_depth,
+                     object_map.totals)

@@ -1,64 +1,131 @@
 """Benchmark of object fusion: dynamic downsampling (Algorithm 1) against the fixed-voxel
 ConceptGraphs-style baseline, on the same capture in one run.
 
-    python -m benchmarks.fusion CAPTURE [--max-frames 60] [--stride 5]
+    python -m benchmarks.fusion CAPTURE [--stride 1] [--max-frames 0]
 
 CAPTURE is a simulated capture (edge agent on the synthetic world), mapped with the simulated
-providers so that recall can be scored. Reported per method: fusion seconds per frame (fusion
-plus maintenance; perception and local extraction are the same work for every method), points
-held in the map at the end (the memory the fusion works on), and recall and duplicates against
-the ground truth. Baselines: 2.5 cm voxels (ConceptGraphs' base config) and 1 cm voxels
-(ConceptGraphs' realtime config).
+providers so that recall can be scored. Each method runs in a fresh child process, one after
+the other, so that peak memory is its own. Reported per method:
+
+- fusion seconds per frame: fusion plus maintenance, what the paper times as the fusion phase;
+- local extraction seconds per frame: back-projection, outlier removal and downsampling with the
+  method's voxel (dynamic or fixed), the other half of the method's cost;
+- peak resident memory of the child and its growth over the resident memory after imports;
+- points held in the map at the end, nearest-neighbour tests, merges and new objects;
+- recall and duplicates against the ground truth.
+
+Baselines: 2.5 cm voxels (ConceptGraphs' base config) and 1 cm voxels (ConceptGraphs' realtime
+config).
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import resource
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
-from backend.eval.mapping_metrics import evaluate_mapping
-from backend.ingest.capture_reader import CaptureReaderConfig
-from backend.mapping.baseline import FixedVoxelConfig
-from backend.mapping.fusion import FusionConfig
-from backend.pipeline import MapConfig, build_map
 from benchmarks.machine import describe_machine
 
+METHODS = {
+    "dynamic (delta_sample 0.01)": ("dynamic", None),
+    "fixed voxel 2.5 cm": ("fixed_voxel", 0.025),
+    "fixed voxel 1 cm": ("fixed_voxel", 0.01),
+}
 
-def run(capture: Path, fusion: FusionConfig, max_frames: int, stride: int, out: Path):
+
+@dataclass
+class MethodResult:
+    name: str
+    frames: int
+    fusion_s_per_frame: float
+    extraction_s_per_frame: float
+    peak_rss_mb: float
+    rss_growth_mb: float
+    points: int
+    objects: int
+    nn_tests: int
+    merged: int
+    created: int
+    summary: str
+    recall: float
+    duplicates: int
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def run_method(name: str, capture: Path, stride: int, max_frames: int, out: Path) -> MethodResult:
+    """One method in this (fresh) process."""
+    from backend.eval.mapping_metrics import evaluate_mapping
+    from backend.ingest.capture_reader import CaptureReaderConfig
+    from backend.mapping.baseline import FixedVoxelConfig
+    from backend.mapping.fusion import FusionConfig
+    from backend.pipeline import MapConfig, build_map
+    import open3d  # noqa: F401  (imported before the baseline RSS is read, as the run needs it)
+
+    method, voxel = METHODS[name]
+    fusion = FusionConfig() if voxel is None else FusionConfig(method=method, fixed_voxel=FixedVoxelConfig(voxel_m=voxel))
     config = MapConfig(capture=capture, out=out, ingest=CaptureReaderConfig(frame_stride=stride, max_frames=max_frames),
                        fusion=fusion)
     config.perception.segmenter = "simulated"
     config.perception.embedder = "simulated"
     config.viz.enabled = False
-    return build_map(config)
+    rss_after_imports = _rss_mb()
+    result = build_map(config)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    metrics = evaluate_mapping(result.objects, result.world, result.seen_pixels)
+    stats = result.fusion_stats
+    return MethodResult(
+        name=name,
+        frames=result.frames,
+        fusion_s_per_frame=result.seconds_per_stage.get("fusion", 0.0) / result.frames,
+        extraction_s_per_frame=result.seconds_per_stage.get("local extraction", 0.0) / result.frames,
+        peak_rss_mb=peak,
+        rss_growth_mb=peak - rss_after_imports,
+        points=sum(len(o.points) for o in result.objects),
+        objects=len(result.objects),
+        nn_tests=stats.nn_tests,
+        merged=stats.merged,
+        created=stats.created,
+        summary=metrics.summary(),
+        recall=metrics.recall,
+        duplicates=metrics.duplicates,
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("capture", type=Path)
-    parser.add_argument("--max-frames", type=int, default=60)
-    parser.add_argument("--stride", type=int, default=5)
+    parser.add_argument("--max-frames", type=int, default=0, help="0 = the whole capture")
+    parser.add_argument("--stride", type=int, default=1)
     options = parser.parse_args()
     print(f"machine: {describe_machine()}")
-    methods = {
-        "dynamic (delta_sample 0.01)": FusionConfig(),
-        "fixed voxel 2.5 cm": FusionConfig(method="fixed_voxel", fixed_voxel=FixedVoxelConfig(voxel_m=0.025)),
-        "fixed voxel 1 cm": FusionConfig(method="fixed_voxel", fixed_voxel=FixedVoxelConfig(voxel_m=0.01)),
-    }
-    rows = []
+    rows: list[MethodResult] = []
+    context = multiprocessing.get_context("spawn")
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (name, fusion) in enumerate(methods.items()):
-            result = run(options.capture, fusion, options.max_frames, options.stride, Path(tmp) / str(i))
-            metrics = evaluate_mapping(result.objects, result.world, result.seen_pixels)
-            per_frame = result.seconds_per_stage.get("fusion", 0.0) / result.frames
-            points = sum(len(o.points) for o in result.objects)
-            rows.append((name, per_frame, points, metrics))
-            print(f"{name}: fusion {1000 * per_frame:.1f} ms/frame over {result.frames} frames, {points} points, "
-                  f"{metrics.summary()}", flush=True)
-    dynamic = rows[0][1]
-    for name, per_frame, _, _ in rows[1:]:
-        print(f"speed-up of dynamic over {name}: {per_frame / dynamic:.2f}x")
+        for i, name in enumerate(METHODS):
+            with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+                row = pool.submit(run_method, name, options.capture, options.stride, options.max_frames, Path(tmp) / str(i)).result()
+            rows.append(row)
+            print(f"{name}: {row.frames} frames, fusion {1000 * row.fusion_s_per_frame:.1f} ms/frame, local extraction "
+                  f"{1000 * row.extraction_s_per_frame:.1f} ms/frame, peak RSS {row.peak_rss_mb:.0f} MB "
+                  f"(+{row.rss_growth_mb:.0f} MB over imports), {row.points} points in {row.objects} objects, "
+                  f"{row.nn_tests} nn tests, {row.merged} merges, {row.created} new objects; {row.summary}", flush=True)
+    dynamic = rows[0]
+    for row in rows[1:]:
+        print(f"dynamic against {row.name}: fusion {row.fusion_s_per_frame / dynamic.fusion_s_per_frame:.2f}x faster, "
+              f"fusion + extraction {(row.fusion_s_per_frame + row.extraction_s_per_frame) / (dynamic.fusion_s_per_frame + dynamic.extraction_s_per_frame):.2f}x, "
+              f"peak memory growth {row.rss_growth_mb / max(dynamic.rss_growth_mb, 1e-9):.2f}x, "
+              f"recall {dynamic.recall:.3f} vs {row.recall:.3f}")
 
 
 if __name__ == "__main__":

@@ -185,6 +185,12 @@ class FusionStats:
     nn_tests: int = 0
     """dnnratio evaluations (candidate pairs that survived the box prefilter)."""
 
+    def add(self, other: FusionStats) -> None:
+        self.local_objects += other.local_objects
+        self.merged += other.merged
+        self.created += other.created
+        self.nn_tests += other.nn_tests
+
 
 def _unit(vector: np.ndarray, what: str) -> np.ndarray:
     v = np.asarray(vector, dtype=np.float32).reshape(-1)
@@ -211,6 +217,8 @@ class ObjectMap:
         self._geometry: dict[int, _Geometry] = {}
         self._next_id = 0
         self.stats = FusionStats()
+        self.totals = FusionStats()
+        """The counters summed over every `integrate` call."""
 
     # views -------------------------------------------------------------------------
     @property
@@ -284,6 +292,7 @@ class ObjectMap:
                 rows.refresh(best_row, self.geometry(obj.id), obj.embedding)
                 self.stats.merged += 1
             result.append(obj.id)
+        self.totals.add(self.stats)
         return result
 
     def _check_local(self, local: LocalObject, index: int) -> tuple[np.ndarray, np.ndarray]:

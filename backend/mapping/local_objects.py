@@ -38,8 +38,9 @@ class LocalExtractionConfig:
 
     min_depth_m: float = 0.1
     """Pixels nearer than this (metres) are dropped (the D435 reports no valid depth below ~0.1 m)."""
-    max_depth_m: float = 5.0
-    """Pixels farther than this (metres) are dropped: D435 depth error grows with the square of range."""
+    max_depth_m: float = 4.0
+    """Pixels farther than this (metres) are dropped: D435 depth error grows with the square of range
+    (about 6.6 cm RMS at 4 m, 10 cm at 5 m, against nearest-neighbour radii of 1-2 cm)."""
     mask_erosion_px: int = 1
     """Erode each mask by this many pixels first, dropping mixed-depth pixels on silhouettes."""
     min_points: int = 16

@@ -1,0 +1,131 @@
+"""The real providers: a VLM / LLM behind an OpenAI-compatible endpoint (GPT-4o, vLLM LLaVA, Ollama).
+
+All four roles talk through one shared `backend.llm.ChatClient` (or one per role, when the
+VLM and the LLM are different servers) and use the versioned prompt files in
+backend/llm/prompts/. They look only at pixels and text: `ImageQuery.instance` (simulation
+ground truth) is ignored.
+
+When the model's answer cannot be used even after one corrective retry, the providers fall
+back instead of stopping the run, and count it in `failures`:
+- captioner: INVALID_CAPTION for an empty answer;
+- background judge: False (keep the object; pruning a real object loses it for good);
+- caption merger: INVALID_CAPTION (no rule could be applied);
+- relation judge: "none", with the parse error as the reason.
+Endpoint errors (unreachable server, bad key, retries exhausted) raise ChatEndpointError.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from backend.llm.client import ChatClient
+from backend.llm.json_answers import BackgroundReply, ConsensusReply, RelationReply, ask_json, parse_caption
+from backend.llm.prompt_files import load_prompt
+from backend.semantics.providers import (
+    INVALID_CAPTION,
+    BackgroundJudge,
+    Captioner,
+    CaptionMerger,
+    ImageQuery,
+    ObjectSummary,
+    RelationAnswer,
+    RelationJudge,
+)
+
+
+class _EndpointProvider:
+    def __init__(self, client: ChatClient):
+        if not isinstance(client, ChatClient):
+            raise ValueError(f"an endpoint provider needs a backend.llm.ChatClient, got {type(client).__name__}")
+        self.client = client
+        self.name = client.name
+        self.failures = 0
+        """Answers that could not be used and were replaced by the fallback."""
+
+
+class EndpointCaptioner(_EndpointProvider, Captioner):
+    """VLM captions: the caption prompt, or with `context` the RAG re-caption prompt."""
+
+    def caption(self, image: ImageQuery, context: Optional[str] = None) -> str:
+        if context is None:
+            prompt = load_prompt("caption").render()
+            role = "caption"
+        else:
+            template = load_prompt("rag_recaption")
+            description = template.fragment(image.kind)
+            prompt = template.render(image_description=description, context=context.strip() or "nothing known")
+            role = "rag_recaption"
+        reply = self.client.chat(prompt, images=[image.rgb], role=role)
+        caption = parse_caption(reply.text)
+        if caption == INVALID_CAPTION:
+            self.failures += 1
+        return caption
+
+
+class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
+    """VLM background check of the best crop (wall, floor, ceiling, other structure)."""
+
+    def is_background(self, image: ImageQuery, caption: str) -> bool:
+        answer = ask_json(self.client, load_prompt("background"), BackgroundReply,
+                          fields={"caption": caption}, images=[image.rgb], role="background")
+        if answer.value is None:
+            self.failures += 1
+            return False
+        return answer.value.is_background
+
+
+class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
+    """LLM consensus caption under the paper's rules (part-whole, size, modifiers, synonyms, else invalid)."""
+
+    def merge(self, captions: list[str], reshot_caption: str) -> str:
+        query = json.dumps({"reshot_caption": reshot_caption, "image_captions": list(captions)}, ensure_ascii=False)
+        answer = ask_json(self.client, load_prompt("consensus"), ConsensusReply,
+                          fields={"captions_json": query}, role="consensus")
+        if answer.value is None:
+            self.failures += 1
+            return INVALID_CAPTION
+        return answer.value.object_tag
+
+
+def object_json(summary: ObjectSummary) -> dict:
+    """What the relation prompt is told about an object: id, tag, box centre and size (cm precision)."""
+    center = np.asarray(summary.center, dtype=float).reshape(-1)
+    extent = np.asarray(summary.extent, dtype=float).reshape(-1)
+    if center.shape != (3,) or extent.shape != (3,):
+        raise ValueError(f"object {summary.id}: center and extent must be 3-vectors, got {center.shape} and {extent.shape}")
+    return {"id": int(summary.id), "object_tag": summary.caption,
+            "bbox_center": [round(float(v), 2) for v in center], "bbox_extent": [round(float(v), 2) for v in extent]}
+
+
+class EndpointRelationJudge(_EndpointProvider, RelationJudge):
+    """LLM relation among RELATIONS from the two objects' tags and boxes ("a" is the first object)."""
+
+    def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer:
+        query = json.dumps({"object1": object_json(a), "object2": object_json(b)}, ensure_ascii=False)
+        answer = ask_json(self.client, load_prompt("relation"), RelationReply,
+                          fields={"objects_json": query}, role="relation")
+        if answer.value is None:
+            self.failures += 1
+            return RelationAnswer(relation="none", reason=f"unusable LLM answer: {answer.error}")
+        return RelationAnswer(relation=answer.value.object_relation, reason=answer.value.reason)
+
+
+@dataclass
+class EndpointProviders:
+    """The four real providers, built on one client for the VLM roles and one for the LLM roles."""
+
+    captioner: EndpointCaptioner
+    background: EndpointBackgroundJudge
+    merger: EndpointCaptionMerger
+    relation: EndpointRelationJudge
+
+    @staticmethod
+    def build(vlm: ChatClient, llm: Optional[ChatClient] = None) -> "EndpointProviders":
+        """`llm` defaults to `vlm`: one endpoint answers everything (GPT-4o)."""
+        llm = llm or vlm
+        return EndpointProviders(EndpointCaptioner(vlm), EndpointBackgroundJudge(vlm),
+                                 EndpointCaptionMerger(llm), EndpointRelationJudge(llm))

@@ -1,0 +1,133 @@
+"""The real (endpoint-backed) providers against a real local HTTP server speaking the OpenAI chat API."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from backend.llm import ChatClient, ChatClientConfig, load_prompt
+from backend.semantics.endpoint_providers import (
+    EndpointBackgroundJudge,
+    EndpointCaptioner,
+    EndpointCaptionMerger,
+    EndpointProviders,
+    EndpointRelationJudge,
+)
+from backend.semantics.providers import INVALID_CAPTION, ImageQuery, ObjectSummary
+from tests.doubles.openai_server import FakeOpenAIServer, Scripted
+
+KEY_ENV = "RAG3DSG_TEST_PROVIDER_KEY"
+
+
+@pytest.fixture
+def server(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setenv(KEY_ENV, "sk-provider-test")
+    with FakeOpenAIServer() as running:
+        yield running
+
+
+def client_for(server: FakeOpenAIServer) -> ChatClient:
+    return ChatClient(ChatClientConfig(base_url=server.base_url, model="llava-test", api_key_env=KEY_ENV,
+                                       max_retries=1, initial_backoff_s=0.01, max_backoff_s=0.01))
+
+
+def crop(value: int = 90, **kwargs) -> ImageQuery:
+    rgb = np.zeros((8, 10, 3), dtype=np.uint8)
+    rgb[2:6, 3:8] = value
+    return ImageQuery(rgb=rgb, **kwargs)
+
+
+def test_captioner_asks_with_the_image_and_cleans_the_phrase(server):
+    captioner = EndpointCaptioner(client_for(server))
+    assert captioner.name == "openai:llava-test"
+    server.push(Scripted(content="The object is a red office chair."), Scripted(content="The object is a red office chair."))
+    plain = crop()
+    # Simulation ground truth is ignored: the same pixels give the same request either way.
+    with_truth = crop(instance=np.full((8, 10), 7, dtype=np.uint16))
+    assert captioner.caption(plain) == captioner.caption(with_truth) == "a red office chair"
+    first, second = server.requests
+    assert first.body == second.body
+    (image,) = first.images()
+    np.testing.assert_array_equal(image, plain.rgb)
+    assert first.texts()[0] == load_prompt("caption").system
+    server.push(Scripted(content=""))
+    assert captioner.caption(plain) == INVALID_CAPTION and captioner.failures == 1
+
+
+def test_captioner_with_context_uses_the_rag_prompt_for_the_image_kind(server):
+    client = client_for(server)
+    captioner = EndpointCaptioner(client)
+    server.push(Scripted(content="a keyboard"), Scripted(content="a keyboard"))
+    composite = ImageQuery(rgb=np.full((6, 12, 3), 30, dtype=np.uint8), kind="composite")
+    assert captioner.caption(composite, context="a desk") == "a keyboard"
+    captioner.caption(crop(), context="a desk")
+    composite_text, crop_text = (request.texts()[-1] for request in server.requests)
+    template = load_prompt("rag_recaption")
+    assert "a desk" in composite_text and "a desk" in crop_text
+    assert template.fragment("composite") in composite_text and template.fragment("crop") in crop_text
+    assert client.usage.by_role == {"rag_recaption": 2}
+
+
+def test_background_judge_reads_yes_and_no_and_keeps_objects_on_nonsense(server):
+    judge = EndpointBackgroundJudge(client_for(server))
+    server.push(Scripted(content='```json\n{"answer": "Yes", "category": "wall"}\n```'),
+                Scripted(content='{"answer": "no", "category": null}'),
+                Scripted(content="maybe"), Scripted(content='{"answer": "perhaps"}'))
+    assert judge.is_background(crop(), "a white wall") is True
+    assert judge.is_background(crop(), "a chair") is False
+    assert judge.is_background(crop(), "a thing") is False and judge.failures == 1
+    assert '"a white wall"' in server.requests[0].texts()[-1]
+    assert len(server.requests[0].images()) == 1
+    # The corrective retry carries the rejected answer back to the model.
+    assert server.requests[3].messages[-2]["content"] == "maybe"
+
+
+def test_caption_merger_sends_the_captions_with_the_few_shot_rules(server):
+    merger = EndpointCaptionMerger(client_for(server))
+    server.push(Scripted(content='{"reason": "synonyms", "possible_tags": ["couch", "sofa"], "object_tag": "Sofa."}'),
+                Scripted(content='{"reason": "no rule", "possible_tags": [], "object_tag": "invalid"}'),
+                Scripted(content="{broken"), Scripted(content="{still broken"))
+    assert merger.merge(["a couch", "a grey couch"], "a sofa") == "sofa"
+    request = server.requests[0]
+    assert [m["role"] for m in request.messages] == ["system"] + ["user", "assistant"] * 5 + ["user"]
+    assert json.loads(request.texts()[-1]) == {"reshot_caption": "a sofa", "image_captions": ["a couch", "a grey couch"]}
+    assert not request.images()
+    assert merger.merge(["a lamp"], "a plant") == INVALID_CAPTION
+    assert merger.merge(["a lamp"], "a lamp stand") == INVALID_CAPTION and merger.failures == 1
+
+
+def test_relation_judge_sends_boxes_and_validates_the_relation(server):
+    judge = EndpointRelationJudge(client_for(server))
+    mug = ObjectSummary(id=3, caption="mug", center=np.array([1.0, 2.0, 0.8]), extent=np.array([0.1, 0.1, 0.12]))
+    desk = ObjectSummary(id=8, caption="desk", center=np.array([1.0, 2.0, 0.37]), extent=np.array([1.4, 0.7, 0.75]))
+    server.push(Scripted(content='{"object_relation": "A on B", "reason": "mugs stand on desks"}'),
+                Scripted(content='{"object_relation": "underneath", "reason": "?"}'),
+                Scripted(content='{"object_relation": "none of these", "reason": "far apart"}'),
+                Scripted(content="no idea"), Scripted(content="no idea"))
+    answer = judge.relate(mug, desk)
+    assert (answer.relation, answer.reason) == ("a on b", "mugs stand on desks")
+    sent = json.loads(server.requests[0].texts()[-1])
+    assert sent["object1"] == {"id": 3, "object_tag": "mug", "bbox_center": [1.0, 2.0, 0.8], "bbox_extent": [0.1, 0.1, 0.12]}
+    assert sent["object2"]["object_tag"] == "desk"
+    assert judge.relate(desk, mug).relation == "none"  # "underneath" rejected, then "none of these" accepted
+    fallback = judge.relate(mug, desk)
+    assert fallback.relation == "none" and "unusable" in fallback.reason and judge.failures == 1
+    with pytest.raises(ValueError, match="3-vectors"):
+        judge.relate(ObjectSummary(id=1, caption="x", center=np.zeros(2), extent=np.ones(3)), desk)
+
+
+def test_the_provider_set_shares_one_client_and_its_usage(server):
+    client = client_for(server)
+    providers = EndpointProviders.build(client)
+    server.responder = lambda request: Scripted(content='{"answer": "no", "object_relation": "near", "object_tag": "cup"}')
+    providers.captioner.caption(crop())
+    providers.background.is_background(crop(), "a cup")
+    providers.merger.merge(["a cup"], "a mug")
+    one = ObjectSummary(id=1, caption="cup", center=np.zeros(3), extent=np.ones(3))
+    providers.relation.relate(one, one)
+    assert {p.client for p in (providers.captioner, providers.background, providers.merger, providers.relation)} == {client}
+    assert client.usage.by_role == {"caption": 1, "background": 1, "consensus": 1, "relation": 1}
+    with pytest.raises(ValueError, match="ChatClient"):
+        EndpointCaptioner(object())

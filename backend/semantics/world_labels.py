@@ -1,0 +1,93 @@
+"""Ground-truth instance labels of map points, from the synthetic world's geometry (simulation only).
+
+A re-shot is rendered from an object's fused points, so what it "shows" in each pixel is whatever
+those points really are: a fused object that swallowed part of its neighbour shows that
+neighbour. The simulated VLM reads re-shots through these labels.
+
+Each point gets the instance id of the nearest surface of the world: the triangle meshes of every
+object's parts (built by the synthetic renderer's own mesh builder, so labels and rendered
+instance images come from the same surfaces), including the room's floor, walls and ceiling,
+which are structural objects of the world with ids of their own. A point farther than
+`max_distance_m` from every surface (a flying pixel, a depth outlier) gets 0, "nothing".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.sim.render import RenderConfig, _part_mesh
+from shared.sim.world import World
+
+DEFAULT_MAX_DISTANCE_M = 0.05
+"""Default largest point-to-surface distance, metres, for a point to take that surface's id: a few
+times the D435's depth error at room distances, well under the gap between separate objects."""
+
+
+def _import_open3d():
+    try:
+        import open3d
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ImportError(
+            "labelling map points from the synthetic world needs Open3D; install it with: pip install 'rag3dsg[sim]'"
+        ) from exc
+    return open3d
+
+
+class WorldLabeler:
+    """The world's surfaces in one Open3D RaycastingScene: build once, then label many point sets."""
+
+    def __init__(self, world: World, render_config: RenderConfig | None = None) -> None:
+        o3d = _import_open3d()
+        self._o3d = o3d
+        self.world = world
+        # The renderer's mesh settings (cylinder and sphere resolution), so labels match the
+        # surfaces seen in the rendered instance images.
+        config = render_config if render_config is not None else RenderConfig()
+        self._scene = o3d.t.geometry.RaycastingScene()
+        instance_of_geometry: dict[int, int] = {}
+        for obj in world.objects:
+            for part in obj.parts:
+                vertices, triangles = _part_mesh(o3d, part, config, obj.id)
+                geometry_id = self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
+                instance_of_geometry[int(geometry_id)] = obj.id
+        if not instance_of_geometry:
+            raise ValueError(f"the {world.scene} world has no object parts to label points with")
+        self._instance_of_geometry = np.zeros(max(instance_of_geometry) + 1, dtype=np.int64)
+        for geometry_id, object_id in instance_of_geometry.items():
+            self._instance_of_geometry[geometry_id] = object_id
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point: the instance id of the nearest surface and the distance to it in metres."""
+        points = _checked_points(points)
+        if len(points) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64)
+        query = self._o3d.core.Tensor(points.astype(np.float32))
+        result = self._scene.compute_closest_points(query)
+        closest = result["points"].numpy().astype(np.float64)
+        geometry = result["geometry_ids"].numpy().astype(np.int64)
+        distance = np.linalg.norm(closest - points, axis=1)
+        return self._instance_of_geometry[geometry], distance
+
+    def label(self, points: np.ndarray, max_distance_m: float = DEFAULT_MAX_DISTANCE_M) -> np.ndarray:
+        """N int64 ids: the instance of the nearest surface, 0 beyond `max_distance_m` metres."""
+        if not max_distance_m > 0:
+            raise ValueError(f"max_distance_m must be > 0 metres, got {max_distance_m!r}")
+        ids, distance = self.nearest(points)
+        ids[distance > max_distance_m] = 0
+        return ids
+
+
+def label_points(points: np.ndarray, world: World, max_distance_m: float = DEFAULT_MAX_DISTANCE_M) -> np.ndarray:
+    """N x 3 map-frame points -> N int64 ground-truth instance ids (0 = no surface within
+    `max_distance_m` metres). Builds the world's surfaces each call: label many point sets
+    with one `WorldLabeler` instead."""
+    return WorldLabeler(world).label(points, max_distance_m)
+
+
+def _checked_points(points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be N x 3, got shape {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise ValueError(f"points must be finite; {int((~np.isfinite(points)).any(axis=1).sum())} rows are not")
+    return points

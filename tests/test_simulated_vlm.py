@@ -1,0 +1,288 @@
+"""The simulated VLM and the ground-truth labels of map points, on a tiny hand-built world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.semantics.providers import ImageQuery
+from backend.semantics.simulated_vlm import (
+    COLOR_WORDS,
+    SimulatedBackgroundJudge,
+    SimulatedCaptioner,
+    SimulatedVlmConfig,
+    read_query,
+)
+from backend.semantics.world_labels import WorldLabeler, label_points
+from shared.sim.world import Appearance, Box, Cylinder, Relation, Room, World, WorldObject
+
+FLOOR, WALL, DESK, VASE, DRAWER, MUG, PLANT = 1, 2, 3, 4, 5, 6, 7
+QUIET = dict(modifier_prob=0.0, synonym_prob=0.0, part_whole_prob=0.0, random_error_prob=0.0, misleading_context_prob=0.0)
+
+
+def _box_object(i, category, synonyms, center, extent, color=(0.5, 0.5, 0.5), structural=False):
+    return WorldObject(id=i, category=category, synonyms=list(synonyms), center=list(center), extent=list(extent),
+                       yaw=0.0, parts=[Box(list(center), list(extent))], appearance=Appearance(list(color)),
+                       structural=structural)
+
+
+def _world() -> World:
+    """Floor (z < 0), the wall y > 2, a desk 1.2 x 0.6 x 0.75 at the origin with a drawer in its front
+    face, a red vase (cylinder r = 0.1) in front of it, a mug on it, a plant in a far corner."""
+    vase = WorldObject(id=VASE, category="vase", synonyms=["flower vase", "jar"], center=[0.0, -0.6, 0.2],
+                       extent=[0.2, 0.2, 0.4], yaw=0.0, parts=[Cylinder([0.0, -0.6, 0.2], 0.1, 0.4)],
+                       appearance=Appearance([0.8, 0.12, 0.1]))
+    objects = [
+        _box_object(FLOOR, "floor", ["ground"], [0, 0, -0.05], [4, 4, 0.1], structural=True),
+        _box_object(WALL, "wall", ["partition"], [0, 2.05, 1.5], [4, 0.1, 3], structural=True),
+        _box_object(DESK, "desk", ["table", "office desk"], [0, 0, 0.375], [1.2, 0.6, 0.75], color=(0.5, 0.34, 0.2)),
+        vase,
+        _box_object(DRAWER, "drawer", ["desk drawer"], [0.3, -0.31, 0.55], [0.4, 0.02, 0.15]),
+        _box_object(MUG, "mug", ["cup", "coffee mug"], [0.3, 0.1, 0.8], [0.08, 0.08, 0.1], color=(0.9, 0.9, 0.9)),
+        _box_object(PLANT, "potted plant", ["plant"], [1.7, 1.7, 0.4], [0.3, 0.3, 0.8], color=(0.2, 0.5, 0.2)),
+    ]
+    relations = [Relation(DRAWER, "part of", DESK), Relation(MUG, "on", DESK), Relation(VASE, "near", DESK)]
+    return World(scene="office", seed=0, room=Room(size=[4.0, 4.0, 3.0]), objects=objects, relations=relations)
+
+
+def _crop(layout: dict[int, slice], shape=(20, 20), mask_of=None, kind="crop", seed=0) -> ImageQuery:
+    """An instance patch filled column band by column band: {id: column slice}; rows all set."""
+    instance = np.zeros(shape, np.uint16)
+    for i, cols in layout.items():
+        instance[:, cols] = i
+    mask = instance == mask_of if mask_of is not None else None
+    rgb = np.random.default_rng(seed).integers(0, 255, (*shape, 3), dtype=np.uint8)
+    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind=kind)
+
+
+def _varied_queries(n: int, object_id: int, background: int = WALL) -> list[ImageQuery]:
+    """n different crops (the object's band shifts and widens) all dominated by object_id."""
+    out = []
+    for k in range(n):
+        shape = (16 + k % 7, 24 + k // 7 % 11)
+        instance = np.full(shape, background, np.uint16)
+        start = k % 3
+        instance[:, start : start + shape[1] * 2 // 3] = object_id
+        instance[0, -1] = [FLOOR, WALL][k % 2]
+        out.append(ImageQuery(rgb=np.zeros((*shape, 3), np.uint8), instance=instance, kind="crop"))
+    return out
+
+
+# -- reading the image -------------------------------------------------------------------------
+
+
+def test_dominant_instance_is_named_with_no_confusion():
+    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**QUIET))
+    assert vlm.caption(_crop({WALL: slice(0, 8), DESK: slice(8, 20)})) == "desk"
+    assert vlm.caption(_crop({MUG: slice(0, 11), VASE: slice(11, 20)})) == "mug"
+    assert vlm.name == "simulated-vlm"
+
+
+def test_occluder_filling_the_crop_is_named_instead_of_the_masked_object():
+    world = _world()
+    crop = _crop({DESK: slice(0, 6), VASE: slice(6, 20)}, mask_of=DESK)  # the desk's crop, the vase in front
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(crop) == "vase"
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET, mask_only=True)).caption(crop) == "desk"
+
+
+def test_mask_breaks_ties_then_smaller_id():
+    world, cfg = _world(), SimulatedVlmConfig(**QUIET)
+    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=VASE), world, cfg).instance_id == VASE
+    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=DESK), world, cfg).instance_id == DESK
+    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}), world, cfg).instance_id == DESK
+
+
+def test_objects_beat_the_room_behind_them_only_when_they_cover_enough():
+    world = _world()
+    wall_and_mug = _crop({WALL: slice(0, 17), MUG: slice(17, 20)})  # mug 15 % of the crop
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(wall_and_mug) == "mug"
+    strict = SimulatedVlmConfig(**QUIET, foreground_min_fraction=0.2)
+    assert SimulatedCaptioner(world, strict).caption(wall_and_mug) == "wall"
+    nothing = _crop({})
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(nothing) == "nothing"
+
+
+def test_composite_pools_both_halves_and_reports_agreement():
+    world, cfg = _world(), SimulatedVlmConfig(**QUIET)
+    # Left half (re-shot): the desk's points only, black around them; right half (crop): vase over desk.
+    composite = _crop({DESK: slice(2, 9), VASE: slice(10, 17), 0: slice(17, 20)}, kind="composite")
+    composite.instance[:, 10:12] = DESK
+    reading = read_query(composite, world, cfg)
+    assert reading.instance_id == DESK and not reading.halves_agree
+    agreeing = _crop({DESK: slice(1, 19)}, kind="composite")
+    assert read_query(agreeing, world, cfg).halves_agree
+    with pytest.raises(ValueError, match="2 pixels wide"):
+        read_query(_crop({DESK: slice(0, 1)}, shape=(4, 1), kind="composite"), world, cfg)
+
+
+def test_reshot_is_read_through_the_labels_of_fused_points():
+    """A fused desk that swallowed the vase: its re-shot shows the vase where those points land."""
+    world = _world()
+    rng = np.random.default_rng(0)
+    desk_top = np.column_stack([rng.uniform(-0.55, 0.55, 300), rng.uniform(-0.25, 0.25, 300), np.full(300, 0.75)])
+    angle = rng.uniform(0, 2 * np.pi, 100)
+    vase_side = np.column_stack([0.1 * np.cos(angle), -0.6 + 0.1 * np.sin(angle), rng.uniform(0.05, 0.35, 100)])
+    points = np.vstack([desk_top, vase_side])
+    labels = label_points(points, world)
+    # An orthographic top-down splat onto a 40 x 40 grid over x, y in [-0.7, 0.7].
+    pixel = np.clip(((points[:, :2] + 0.7) / 1.4 * 40).astype(int), 0, 39)
+    instance = np.zeros((40, 40), np.uint16)
+    instance[pixel[:, 1], pixel[:, 0]] = labels
+    reshot = ImageQuery(rgb=np.zeros((40, 40, 3), np.uint8), instance=instance, kind="reshot")
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(reshot) == "desk"
+    vase_only = np.where(instance == VASE, instance, 0)
+    reshot_vase = ImageQuery(rgb=np.zeros((40, 40, 3), np.uint8), instance=vase_only, kind="reshot")
+    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(reshot_vase) == "vase"
+
+
+# -- the confusion model -----------------------------------------------------------------------
+
+
+def test_no_confusion_always_gives_the_category():
+    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**QUIET, seed=5))
+    assert {vlm.caption(q) for q in _varied_queries(60, MUG)} == {"mug"}
+    assert {vlm.caption(q, context="a desk at (0.0, 0.0, 0.4)") for q in _varied_queries(30, DRAWER)} == {"drawer"}
+
+
+def test_synonym_probability_one_gives_only_synonyms():
+    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**{**QUIET, "synonym_prob": 1.0}))
+    answers = {vlm.caption(q) for q in _varied_queries(60, MUG)}
+    assert answers <= {"cup", "coffee mug"} and len(answers) == 2
+
+
+def test_modifier_is_the_nearest_colour_or_a_size_word():
+    world = _world()
+    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "modifier_prob": 1.0}))
+    nearest = min(COLOR_WORDS, key=lambda c: np.linalg.norm(np.subtract(c[1], world.object(VASE).appearance.color)))
+    assert nearest[0] == "red"
+    # The vase (0.4 m) is neither small nor large: only its colour; the 0.1 m mug may be "small".
+    assert {vlm.caption(q) for q in _varied_queries(40, VASE)} == {"red vase"}
+    assert {vlm.caption(q) for q in _varied_queries(60, MUG)} == {"white mug", "small mug"}
+
+
+def test_part_whole_slips_follow_the_worlds_part_of_relations():
+    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
+    assert {vlm.caption(q) for q in _varied_queries(30, DRAWER)} == {"desk"}  # the whole for a part
+    assert {vlm.caption(q) for q in _varied_queries(30, DESK)} == {"drawer"}  # a part for the whole
+    assert {vlm.caption(q) for q in _varied_queries(30, MUG)} == {"mug"}  # "on" is no part-whole relation
+
+
+def test_context_naming_the_whole_corrects_the_slip():
+    world = _world()
+    slipping = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
+    queries = _varied_queries(30, DRAWER)
+    assert {slipping.caption(q, context="There is a desk near the object.") for q in queries} == {"drawer"}
+    # A relevant context that does not name the whole only scales the slip down (here to 0).
+    scaled = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
+    assert {scaled.caption(q, context="a drawer nearby") for q in queries} == {"drawer"}
+    unrelated = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
+    assert {unrelated.caption(q, context="a potted plant nearby") for q in queries} == {"desk"}
+
+
+def test_random_errors_name_other_categories_of_the_world():
+    world = _world()
+    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 1.0}))
+    answers = [vlm.caption(q) for q in _varied_queries(80, MUG)]
+    assert "mug" not in answers and set(answers) <= set(world.categories()) - {"mug"}
+    assert len(set(answers)) >= 3
+
+
+def test_error_rate_matches_its_probability_and_agreeing_composites_lower_it():
+    world = _world()
+    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 0.4, "agreement_error_scale": 0.25}))
+    crops = _varied_queries(400, MUG)
+    wrong = np.mean([vlm.caption(q) != "mug" for q in crops])
+    assert wrong == pytest.approx(0.4, abs=0.07)
+    composites = [ImageQuery(rgb=q.rgb, instance=q.instance, kind="composite") for q in crops]
+    assert all(read_query(q, world, vlm.config).halves_agree for q in composites)
+    wrong_composite = np.mean([vlm.caption(q) != "mug" for q in composites])
+    assert wrong_composite == pytest.approx(0.1, abs=0.05)
+
+
+def test_unrelated_context_may_be_echoed_but_relevant_context_is_not():
+    world = _world()
+    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "misleading_context_prob": 1.0}))
+    queries = _varied_queries(20, MUG)
+    assert {vlm.caption(q, context="There is a potted plant near the object.") for q in queries} == {"potted plant"}
+    assert {vlm.caption(q, context="There is a desk near the object.") for q in queries} == {"mug"}  # mug on desk
+    assert {vlm.caption(q) for q in queries} == {"mug"}
+
+
+def test_same_query_same_answer_and_seeds_matter():
+    world = _world()
+    noisy = dict(modifier_prob=0.5, synonym_prob=0.5, part_whole_prob=0.3, random_error_prob=0.3)
+    queries = _varied_queries(40, DRAWER)
+    first = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in queries]
+    again = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in reversed(queries)]
+    assert first == again[::-1]
+    other_seed = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=2)).caption(q) for q in queries]
+    assert other_seed != first
+    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1))
+    with_context = [vlm.caption(q, context="a mug nearby") for q in queries]
+    assert with_context != first  # the context is part of the query
+
+
+def test_real_data_is_refused():
+    world = _world()
+    real = ImageQuery(rgb=np.zeros((8, 8, 3), np.uint8), mask=np.ones((8, 8), bool))
+    with pytest.raises(ValueError, match="only on captures of the synthetic world"):
+        SimulatedCaptioner(world).caption(real)
+    with pytest.raises(ValueError, match="only on captures of the synthetic world"):
+        SimulatedBackgroundJudge(world).is_background(real, "a wall")
+    stranger = _crop({DESK: slice(0, 10), 99: slice(10, 20)})
+    with pytest.raises(ValueError, match=r"\[99\]"):
+        SimulatedCaptioner(world).caption(stranger)
+
+
+def test_background_judge_reads_the_dominant_instance():
+    world = _world()
+    judge = SimulatedBackgroundJudge(world)
+    assert judge.is_background(_crop({WALL: slice(0, 19), MUG: slice(19, 20)}), "a mug")  # 5 % mug: the wall
+    assert judge.is_background(_crop({FLOOR: slice(0, 20)}), "a desk")
+    assert not judge.is_background(_crop({WALL: slice(0, 10), DESK: slice(10, 20)}), "a wall")
+    assert not judge.is_background(_crop({}), "nothing")
+
+
+def test_config_rejects_bad_probabilities():
+    with pytest.raises(ValueError, match="synonym_prob"):
+        SimulatedVlmConfig(synonym_prob=1.5)
+    with pytest.raises(ValueError, match="context_error_scale"):
+        SimulatedVlmConfig(context_error_scale=-0.1)
+
+
+# -- labels of map points ----------------------------------------------------------------------
+
+
+def test_label_points_on_known_surfaces_and_far_away():
+    world = _world()
+    labeler = WorldLabeler(world)
+    rng = np.random.default_rng(3)
+    # The desk's top face away from the mug, 1 cm above it; the plant's side face x = 1.55.
+    top = np.column_stack([rng.uniform(-0.55, 0.0, 50), rng.uniform(-0.25, 0.25, 50), np.full(50, 0.76)])
+    plant_side = np.column_stack([np.full(20, 1.55), rng.uniform(1.6, 1.8, 20), rng.uniform(0.1, 0.7, 20)])
+    np.testing.assert_array_equal(labeler.label(top), DESK)
+    np.testing.assert_array_equal(labeler.label(plant_side), PLANT)
+    # The vase's curved side (the renderer's 48-gon inscribed in r = 0.1).
+    angle = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    vase = np.column_stack([0.1 * np.cos(angle), -0.6 + 0.1 * np.sin(angle), np.full(24, 0.2)])
+    np.testing.assert_array_equal(labeler.label(vase), VASE)
+    # 1 m above the desk and 0.8 m from the wall: nothing within 5 cm, the desk within 2 m.
+    far = np.array([[-0.4, 0.0, 1.75], [-1.0, 1.2, 2.0]])
+    np.testing.assert_array_equal(labeler.label(far), 0)
+    ids, distance = labeler.nearest(far)
+    np.testing.assert_allclose(distance, [1.0, 0.8], atol=1e-5)
+    assert list(ids) == [DESK, WALL]
+    np.testing.assert_array_equal(label_points(np.array([[-0.4, 0.0, 1.75]]), world, max_distance_m=1.1), [DESK])
+    # The floor and the wall are structural objects with ids of their own.
+    np.testing.assert_array_equal(labeler.label(np.array([[-1.5, -1.5, 0.0], [-1.5, 2.0, 1.0]])), [FLOOR, WALL])
+    assert labeler.label(np.zeros((0, 3))).shape == (0,)
+
+
+def test_label_points_rejects_bad_input():
+    labeler = WorldLabeler(_world())
+    with pytest.raises(ValueError, match="N x 3"):
+        labeler.label(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        labeler.label(np.array([[0.0, np.nan, 0.0]]))
+    with pytest.raises(ValueError, match="max_distance_m"):
+        labeler.label(np.zeros((1, 3)), max_distance_m=0.0)

@@ -1,0 +1,236 @@
+"""The offline relation judge: support, containment, part-whole and proximity from geometry.
+
+`GeometricRelationJudge` answers the paper's edge question (one of RELATIONS for a pair a, b)
+from the two objects' map-frame points and axis-aligned boxes, z up. The rules, tried in this
+order (the first that holds wins, a before b at each step):
+
+1. part of: a is a thin attachment on a vertical face of b. Along a horizontal axis, a's box
+   lies within `flush_tolerance_m` of one of b's side faces (outside it like a handle standing
+   off a fridge door, or just inside it like a drawer front set into a desk), a is at most
+   `part_thickness_ratio` as thick as b along that axis, a's extent along the two other axes
+   lies within b's (expanded by the tolerance), a reaches below b's top (it hangs on the side
+   rather than lying on the top near an edge), and a's points touch b's (within the contact
+   distance). Limits: an attachment on top of b (a lamp's shade) or one that sticks out beyond
+   b's outline is not found; a thin, separate object pushed flush against a cabinet's side (a
+   tray leaning on it) is called a part. Order matters: a drawer front is also mostly inside a
+   desk's box, so part-of is tried before containment.
+2. in: at least `inside_fraction` of a's points lie in b's box (grown by the flush tolerance
+   sideways and downwards, not upwards), b's box is at least `container_volume_ratio` times a's,
+   and a is supported by b's points (rule 3's support test without the footprint requirement)
+   below b's top (an item resting on b's top surface is "on" b). The support test tells a cup
+   standing on a shelf board from a chair pushed under a desk, which is inside the desk's box
+   but stands on the floor. Limit: an item in a container whose floor was never observed is
+   not "in".
+3. on: a rests on b: the bottom of a (its `bottom_percentile` z) is within `support_gap_m` of
+   the top of b's points under a's footprint (their `top_percentile` z, among those not above
+   a's bottom + the gap), a's and b's footprints overlap by `footprint_overlap` of a's
+   footprint, and at least `above_fraction` of a's points are above b's supporting top.
+4. near: the clouds come within the candidate threshold (backend.edges.candidates) but no rule
+   above holds.
+5. none: farther apart than that.
+
+The judge sees one pair at a time: an orange in a thin-bottomed bowl on a counter also rests,
+within the support gap, on the counter under the bowl and is called "on" it (measured on the
+synthetic kitchen, tests/test_edges.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from backend.edges.candidates import EdgeCandidateConfig, cloud_distance
+from backend.semantics.providers import ObjectSummary, RelationAnswer, RelationJudge
+
+
+@dataclass
+class GeometricRuleConfig:
+    """Tolerances of the geometric relation rules (metres and fractions)."""
+
+    support_gap_m: float = 0.03
+    """Largest vertical gap, metres, between a's bottom and b's top for "a on b" (depth noise of a few cm)."""
+    bottom_percentile: float = 2.0
+    """Percentile of a's point heights taken as its bottom (a low one ignores a few stray points)."""
+    top_percentile: float = 98.0
+    """Percentile of the heights of b's supporting points (under a's footprint) taken as b's top."""
+    footprint_margin_m: float = 0.01
+    """Margin, metres, by which a's footprint is grown when collecting b's points under it."""
+    min_support_points: int = 3
+    """Fewest points of b under a's footprint that can carry a."""
+    footprint_overlap: float = 0.3
+    """Smallest share of a's footprint (box, xy) that b's footprint must cover for "a on b"."""
+    above_fraction: float = 0.8
+    """Smallest share of a's points above b's supporting top (less the gap) for "a on b"."""
+    inside_fraction: float = 0.6
+    """Smallest share of a's points inside b's box (grown by flush_tolerance_m, except upwards) for "a in b"."""
+    container_volume_ratio: float = 3.0
+    """b's box volume must be at least this multiple of a's for "a in b" ("b clearly larger")."""
+    flush_tolerance_m: float = 0.03
+    """How far, metres, a's box may be from b's side face (either side) to count as flush with it."""
+    part_thickness_ratio: float = 0.15
+    """a's thickness across b's side face, as a share of b's extent along that axis, at most this for "a part of b"."""
+    contact_distance_m: float = 0.02
+    """Points of a and b this close, metres, touch (part-of needs contact)."""
+    proximity: EdgeCandidateConfig = field(default_factory=EdgeCandidateConfig)
+    """The candidate threshold, reused as the reach of "near"."""
+
+    def __post_init__(self) -> None:
+        for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
+        for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("bottom_percentile", "top_percentile"):
+            if not 0.0 <= getattr(self, name) <= 100.0:
+                raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 100], got {getattr(self, name)}")
+        if self.min_support_points < 1:
+            raise ValueError(f"GeometricRuleConfig.min_support_points must be >= 1, got {self.min_support_points}")
+        if not self.container_volume_ratio >= 1.0:
+            raise ValueError(f"GeometricRuleConfig.container_volume_ratio must be >= 1, got {self.container_volume_ratio}")
+
+
+@dataclass
+class _Body:
+    """One object's points and the box they span."""
+
+    id: int
+    points: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def of(cls, obj: ObjectSummary) -> _Body:
+        if obj.points is None:
+            raise ValueError(f"object {obj.id}: the geometric relation judge needs its points, got None")
+        pts = np.asarray(obj.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+            raise ValueError(f"object {obj.id}: points must be a non-empty N x 3 array, got shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError(f"object {obj.id}: points contain NaN or inf")
+        return cls(obj.id, pts, pts.min(axis=0), pts.max(axis=0))
+
+    @property
+    def extent(self) -> np.ndarray:
+        return self.hi - self.lo
+
+    def volume(self) -> float:
+        return float(np.prod(np.maximum(self.extent, 1e-3)))
+
+
+@dataclass
+class _Support:
+    """How b carries a: the heights compared and the footprint shared."""
+
+    bottom: float
+    top: float
+    n_points: int
+    overlap: float
+    above: float
+
+
+def _interval_gap(lo_a: float, hi_a: float, plane: float) -> float:
+    """Distance from a plane coordinate to the interval [lo_a, hi_a] (0 when it lies inside)."""
+    return max(lo_a - plane, plane - hi_a, 0.0)
+
+
+class GeometricRelationJudge(RelationJudge):
+    """Offline default RelationJudge: rules on points and boxes (see the module docs); no model."""
+
+    name = "geometric-rules"
+
+    def __init__(self, config: GeometricRuleConfig | None = None) -> None:
+        self.config = config or GeometricRuleConfig()
+
+    def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer:
+        body_a, body_b = _Body.of(a), _Body.of(b)
+        reach = float(self.config.proximity.threshold(body_a.extent, body_b.extent))
+        small, large = sorted((body_a.points, body_b.points), key=len)
+        # Beyond the reach every rule fails, so the search may stop there (inf = farther).
+        distance = cloud_distance(small, large, bound=max(reach, self.config.contact_distance_m), tree_b=cKDTree(large))
+        for first, second, forward in ((body_a, body_b, True), (body_b, body_a, False)):
+            reason = self._part_of(first, second, distance)
+            if reason:
+                return RelationAnswer("a part of b" if forward else "b part of a", reason)
+        for first, second, forward in ((body_a, body_b, True), (body_b, body_a, False)):
+            reason = self._inside(first, second)
+            if reason:
+                return RelationAnswer("a in b" if forward else "b in a", reason)
+        for first, second, forward in ((body_a, body_b, True), (body_b, body_a, False)):
+            reason = self._on(first, second)
+            if reason:
+                return RelationAnswer("a on b" if forward else "b on a", reason)
+        if distance <= reach:
+            return RelationAnswer("near", f"proximity: closest points {distance:.3f} m apart, within the {reach:.3f} m threshold; no support, containment or attachment")
+        return RelationAnswer("none", f"none: closest points farther apart than the {reach:.3f} m threshold")
+
+    # rules ------------------------------------------------------------------------------
+    def _support(self, a: _Body, b: _Body) -> _Support | None:
+        """The heights of a's bottom and of b's top under a's footprint, or None without such points of b."""
+        cfg = self.config
+        bottom = float(np.percentile(a.points[:, 2], cfg.bottom_percentile))
+        margin = cfg.footprint_margin_m
+        xy = b.points[:, :2]
+        under = np.all((xy >= a.lo[:2] - margin) & (xy <= a.hi[:2] + margin), axis=1)
+        under &= b.points[:, 2] <= bottom + cfg.support_gap_m
+        if np.count_nonzero(under) < cfg.min_support_points:
+            return None
+        top = float(np.percentile(b.points[under, 2], cfg.top_percentile))
+        shared = np.maximum(0.0, np.minimum(a.hi[:2], b.hi[:2]) - np.maximum(a.lo[:2], b.lo[:2]))
+        area_a = float(np.prod(np.maximum(a.extent[:2], 1e-6)))
+        overlap = float(np.prod(shared)) / area_a
+        above = float(np.mean(a.points[:, 2] >= top - cfg.support_gap_m))
+        return _Support(bottom, top, int(np.count_nonzero(under)), min(overlap, 1.0), above)
+
+    def _rests_on(self, support: _Support | None) -> bool:
+        return support is not None and abs(support.bottom - support.top) <= self.config.support_gap_m
+
+    def _on(self, a: _Body, b: _Body) -> str:
+        cfg = self.config
+        s = self._support(a, b)
+        if not self._rests_on(s) or s.overlap < cfg.footprint_overlap or s.above < cfg.above_fraction:
+            return ""
+        return (f"support: bottom of {a.id} at z={s.bottom:.3f} m rests on the top of {b.id} at z={s.top:.3f} m "
+                f"(gap {abs(s.bottom - s.top):.3f} <= {cfg.support_gap_m:.3f} m, {s.n_points} points under it), "
+                f"footprint overlap {s.overlap:.2f}, {s.above:.0%} of {a.id} above")
+
+    def _inside(self, a: _Body, b: _Body) -> str:
+        cfg = self.config
+        tol = cfg.flush_tolerance_m
+        # b's box grows by the tolerance sideways and downwards but not upwards: a plate lying on a
+        # counter is within a tolerance of the counter's box, yet on it, not in it.
+        grow_hi = np.array([tol, tol, 0.0])
+        inside = float(np.mean(np.all((a.points >= b.lo - tol) & (a.points <= b.hi + grow_hi), axis=1)))
+        ratio = b.volume() / a.volume()
+        if inside < cfg.inside_fraction or ratio < cfg.container_volume_ratio:
+            return ""
+        s = self._support(a, b)
+        if not self._rests_on(s) or s.top >= b.hi[2] - cfg.support_gap_m:
+            return ""
+        return (f"containment: {inside:.0%} of {a.id} inside the box of {b.id}, box volume ratio {ratio:.1f}, "
+                f"resting on {b.id} at z={s.top:.3f} m (bottom z={s.bottom:.3f} m)")
+
+    def _part_of(self, a: _Body, b: _Body, distance: float) -> str:
+        cfg = self.config
+        tol = cfg.flush_tolerance_m
+        # Something lying on b's top near its edge (a remote by a counter's front) is "on", not a part.
+        if distance > cfg.contact_distance_m or a.lo[2] >= b.hi[2] - tol:
+            return ""
+        for axis in (0, 1):
+            thickness = float(a.extent[axis])
+            if thickness > cfg.part_thickness_ratio * float(b.extent[axis]):
+                continue
+            others = [k for k in range(3) if k != axis]
+            within = all(a.lo[k] >= b.lo[k] - tol and a.hi[k] <= b.hi[k] + tol for k in others)
+            if not within:
+                continue
+            for side, plane in (("min", b.lo[axis]), ("max", b.hi[axis])):
+                gap = _interval_gap(float(a.lo[axis]), float(a.hi[axis]), float(plane))
+                if gap <= tol:
+                    name = "xyz"[axis]
+                    return (f"part-whole: {a.id} is flush with the {side}-{name} side face of {b.id} "
+                            f"(gap {gap:.3f} <= {tol:.3f} m), {thickness:.3f} m thick against {float(b.extent[axis]):.3f} m, "
+                            f"within its outline, touching it ({distance:.3f} m)")
+        return ""

@@ -45,6 +45,9 @@ def test_a_simulated_capture_maps_to_objects_with_ground_truth_votes(sim_capture
     saved = load_objects(tmp_path / "run")
     assert [o.id for o in saved] == [o.id for o in result.objects]
     assert all(len(o.points) > 0 and o.gt_votes for o in saved)
+    crop = saved[0].crops[0]
+    assert crop.image.shape[:2] == crop.mask.shape == crop.instance.shape and crop.mask.any()
+    assert int(saved[0].gt_votes.most_common(1)[0][0]) in set(crop.instance[crop.mask].tolist())
     data = json.loads((tmp_path / "run" / "objects.json").read_text())
     assert data["provenance"]["segmenter"] and data["objects"][0]["crops"]
     assert (tmp_path / "run" / "map_config.yaml").exists()

@@ -2,10 +2,11 @@
 
     objects.json   one entry per object: id, n_points, n_observations, center, extent (axis-aligned,
                    map frame), labels with counts, first/last frame, its crops (frame, stamp, box,
-                   confidence, view direction, image file) and, for simulated captures, the
+                   confidence, view direction, image, mask and instance files) and, for simulated captures, the
                    ground-truth votes; plus the run's provenance
     objects.npz    points_<id> (N x 3 float64), colors_<id> (N x 3 float32), embeddings (K x D, row per object)
-    crops/<id>_<k>.png   the kept crops, best first
+    crops/<id>_<k>.png   the kept crops, best first, with <id>_<k>_mask.png (the segment, 0/255) and,
+                         for simulated captures, <id>_<k>_instance.png (16-bit ground-truth ids)
 """
 
 from __future__ import annotations
@@ -31,14 +32,20 @@ def save_objects(objects: Sequence[MapObject], out: Path, provenance: dict) -> P
     for obj in objects:
         crops = []
         for k, crop in enumerate(obj.crops):
-            image_file = None
+            image_file = mask_file = instance_file = None
             if crop.image is not None:
                 image_file = f"crops/{obj.id}_{k}.png"
                 cv2.imwrite(str(out / image_file), cv2.cvtColor(crop.image, cv2.COLOR_RGB2BGR))
+            if crop.mask is not None:
+                mask_file = f"crops/{obj.id}_{k}_mask.png"
+                cv2.imwrite(str(out / mask_file), crop.mask.astype(np.uint8) * 255)
+            if crop.instance is not None:
+                instance_file = f"crops/{obj.id}_{k}_instance.png"
+                cv2.imwrite(str(out / instance_file), crop.instance.astype(np.uint16))
             crops.append({
                 "frame_index": crop.frame_index, "stamp_ns": crop.stamp_ns, "box_xyxy": list(map(int, crop.box_xyxy)),
                 "confidence": float(crop.confidence), "view_direction": np.asarray(crop.view_direction, float).tolist(),
-                "image": image_file,
+                "image": image_file, "mask": mask_file, "instance": instance_file,
             })
         entries.append({
             "id": obj.id, "n_points": int(len(obj.points)), "n_observations": int(obj.n_observations),
@@ -73,12 +80,16 @@ def load_objects(run_dir: Path) -> list[MapObject]:
     for entry in data["objects"]:
         crops = []
         for c in entry["crops"]:
-            image = None
+            image = mask = instance = None
             if c["image"]:
                 bgr = cv2.imread(str(run_dir / c["image"]), cv2.IMREAD_COLOR)
                 image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr is not None else None
+            if c.get("mask"):
+                mask = cv2.imread(str(run_dir / c["mask"]), cv2.IMREAD_GRAYSCALE) > 0
+            if c.get("instance"):
+                instance = cv2.imread(str(run_dir / c["instance"]), cv2.IMREAD_UNCHANGED)
             crops.append(Crop(c["frame_index"], c["stamp_ns"], tuple(c["box_xyxy"]), c["confidence"],
-                              np.array(c["view_direction"]), image))
+                              np.array(c["view_direction"]), image, mask, instance))
         objects.append(MapObject(
             id=entry["id"], points=arrays[f"points_{entry['id']}"], colors=arrays[f"colors_{entry['id']}"],
             embedding=embeddings[entry["id"]], n_observations=entry["n_observations"], crops=crops,

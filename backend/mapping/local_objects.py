@@ -159,11 +159,13 @@ def _crop(frame: PosedFrame, det: Detection, centroid: np.ndarray, config: Local
     direction = centroid - frame.T_map_camera.translation
     norm = float(np.linalg.norm(direction))
     view = direction / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
-    image = mask = None
+    image = mask = instance = None
     if config.keep_crop_pixels:
         image = frame.rgb[box[1] : box[3], box[0] : box[2]].copy()
         mask = det.mask[box[1] : box[3], box[0] : box[2]].copy()
-    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask)
+        if frame.instance is not None:
+            instance = frame.instance[box[1] : box[3], box[0] : box[2]].copy()
+    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask, instance)
 
 
 def extract_local_objects(

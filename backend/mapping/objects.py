@@ -24,6 +24,8 @@ class Crop:
     """The crop's RGB pixels (H x W x 3 uint8), or None when only its box is kept."""
     mask: Optional[np.ndarray] = None
     """The segment's mask within the crop (H x W bool), or None."""
+    instance: Optional[np.ndarray] = None
+    """Simulation only: the ground-truth instance ids under the crop (H x W uint16), else None."""
 
 
 @dataclass

@@ -1,0 +1,125 @@
+"""The interfaces the semantics and edge stages call, one per role in the paper's pipeline.
+
+Each role has three kinds of provider (see the team's design notes):
+
+| role | real (OpenAI-compatible endpoint) | embedded CPU default | simulated (synthetic world only) |
+| --- | --- | --- | --- |
+| Captioner | a VLM (GPT-4o, LLaVA via vLLM, Ollama) | the detector captioner (YOLOX-Nano, COCO names) | answers from the ground-truth labels under the image |
+| BackgroundJudge | the VLM | rules on the caption (wall, floor, ...) | the ground-truth labels under the image |
+| CaptionMerger | an LLM under the paper's rules | the deterministic rule engine | the rule engine |
+| RelationJudge | an LLM choosing among `RELATIONS` | geometric rules | geometric rules |
+
+Images travel as `ImageQuery`: RGB pixels, plus, on simulated captures only, the ground-truth
+instance ids under each pixel (a crop's instance patch, or a re-shot's splatted point labels).
+A simulated provider refuses a query without them; a real one ignores them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+import numpy as np
+
+Relation = Literal["a on b", "b on a", "a in b", "b in a", "a part of b", "b part of a", "near", "none"]
+RELATIONS: tuple[str, ...] = ("a on b", "b on a", "a in b", "b in a", "a part of b", "b part of a", "near", "none")
+"""The relation vocabulary of the paper's edge prompt, in its order."""
+
+INVALID_CAPTION = "invalid"
+"""What a CaptionMerger returns when the captions name different things and no rule reconciles them."""
+
+
+@dataclass
+class ImageQuery:
+    """One image shown to a VLM-like provider."""
+
+    rgb: np.ndarray
+    """H x W x 3 uint8."""
+    instance: Optional[np.ndarray] = None
+    """Simulation only: H x W ground-truth instance ids (0 = nothing), else None."""
+    mask: Optional[np.ndarray] = None
+    """H x W bool: the pixels of the object the question is about, when known (a crop's segment)."""
+    kind: Literal["crop", "reshot", "composite"] = "crop"
+    """What the image is: a camera crop, a rendered re-shot, or the two side by side."""
+
+    def __post_init__(self) -> None:
+        rgb = np.asarray(self.rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"ImageQuery.rgb must be H x W x 3 uint8, got {rgb.shape} {rgb.dtype}")
+        for name in ("instance", "mask"):
+            value = getattr(self, name)
+            if value is not None and np.asarray(value).shape != rgb.shape[:2]:
+                raise ValueError(f"ImageQuery.{name} must be {rgb.shape[:2]}, got {np.asarray(value).shape}")
+
+
+@dataclass
+class ObjectSummary:
+    """What a RelationJudge (and a RAG prompt) knows about one object."""
+
+    id: int
+    caption: str
+    center: np.ndarray
+    """Axis-aligned box centre, map frame, metres."""
+    extent: np.ndarray
+    """Axis-aligned box size, metres."""
+    points: Optional[np.ndarray] = None
+    """N x 3 map-frame points, for geometric judges."""
+
+
+@dataclass
+class RelationAnswer:
+    relation: str
+    """One of RELATIONS."""
+    reason: str = ""
+    """A short justification (the LLM's, or the rule that fired)."""
+
+
+@dataclass
+class ProviderUsage:
+    """Calls, tokens and cost a provider spent (zero for local providers)."""
+
+    calls: int = 0
+    cached_calls: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cost_usd: float = 0.0
+    by_role: dict[str, int] = field(default_factory=dict)
+
+
+class Captioner(ABC):
+    """Image -> a short noun phrase naming the object in it."""
+
+    name: str = "captioner"
+
+    @abstractmethod
+    def caption(self, image: ImageQuery, context: Optional[str] = None) -> str:
+        """`context`: object-level RAG's retrieved context, the caption of the nearest reliable object
+        (several joined by "; " when k > 1, nearest first), or None."""
+
+
+class BackgroundJudge(ABC):
+    """Is the object in this crop background (wall, floor, ceiling, ...)?"""
+
+    name: str = "background-judge"
+
+    @abstractmethod
+    def is_background(self, image: ImageQuery, caption: str) -> bool: ...
+
+
+class CaptionMerger(ABC):
+    """The consensus captions and the re-shot caption -> one caption, or INVALID_CAPTION."""
+
+    name: str = "caption-merger"
+
+    @abstractmethod
+    def merge(self, captions: list[str], reshot_caption: str) -> str: ...
+
+
+class RelationJudge(ABC):
+    """The relation between two nearby objects, one of RELATIONS."""
+
+    name: str = "relation-judge"
+
+    @abstractmethod
+    def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer: ...

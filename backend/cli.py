@@ -45,7 +45,7 @@ def demo_command(args: Sequence[str]) -> int:
     from backend.demo import DemoConfig, run_demo
 
     config = parse_cli(DemoConfig, list(args), prog="rag3dsg demo", description="Run the pipeline on a synthetic world.")
-    rows = run_demo(config, progress=_progress_bar("synthetic capture"))
+    rows, _ = run_demo(config, progress=_stage_bars())
     width = max(len(stage) for stage, _ in rows)
     print(f"\nrag3dsg demo: outputs in {config.out}")
     for stage, result in rows:
@@ -96,10 +96,41 @@ def map_command(args: Sequence[str]) -> int:
     return 0
 
 
+def _stage_bars():
+    """One tqdm bar per pipeline stage, driven by (stage, done, total) callbacks."""
+    bars: dict[str, Callable[[int, int], None]] = {}
+
+    def update(stage: str, done: int, total: int) -> None:
+        if stage not in bars:
+            bars[stage] = _progress_bar(stage)
+        bars[stage](done, total)
+
+    return update
+
+
+def build_command(args: Sequence[str]) -> int:
+    from backend.pipeline import BuildConfig, build_graph
+
+    args = list(args)
+    if args and not args[0].startswith("-"):  # `rag3dsg build CAPTURE ...`
+        args = ["--capture", args[0], *args[1:]]
+    config = parse_cli(BuildConfig, args, prog="rag3dsg build",
+                       description="Build the scene graph of a capture: mapping, semantics, edges, graph.json.")
+    result = build_graph(config, progress=_stage_bars())
+    print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
+          f"metrics.json, graph.rrd")
+    for key in ("mapping", "graph"):
+        if key in result.metrics:
+            print(f"  {key}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                                            for k, v in result.metrics[key].items() if not isinstance(v, list)))
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "sim": (sim_command, "render a synthetic world's sensor streams and ground truth to a directory"),
     "convert": (convert_command, "convert 7-Scenes, TUM RGB-D, Replica or ScanNet data into a capture"),
     "map": (map_command, "fuse a capture's posed RGB-D frames into 3D objects, with a Rerun recording"),
+    "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
 }
 

@@ -1,28 +1,35 @@
 """`rag3dsg demo`: the README's main job on a fresh machine.
 
-The full demo is: synthetic world -> edge agent -> MCAP capture -> build (mapping, semantics,
-edges) -> graph.json, metrics.json and a Rerun recording, then a summary table. Stages that
-are not built yet are listed as such, never faked.
+Synthetic world -> edge agent -> MCAP capture -> build (mapping, semantics, edges) ->
+graph.json, metrics.json and a Rerun recording, then a summary table. Everything runs on the
+CPU with the simulated providers (ground-truth masks, embeddings and VLM answers of the
+synthetic world, with noise), since no model can be reached here; `rag3dsg build` runs the
+same pipeline with the embedded or endpoint providers on real captures.
+
+The drive is one lap of the scene's patrol loop (about 90-110 s). The simulated camera runs at
+3 Hz instead of the D435's 30 Hz: the mapper processes every 5th frame of a 30 Hz capture
+(6 Hz) by default, and 3 Hz keeps rendering plus mapping of the whole lap near three minutes
+on two cores.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Optional
 
+from backend.ingest.capture_reader import CaptureReaderConfig
+from backend.pipeline import BuildConfig, BuildResult, build_graph
 from shared.config import save_config
 from shared.sim.pipeline import SimConfig, describe, run_sim
-
-# Stages of the full demo that this build does not have yet, with the issue that brings them.
-NOT_YET_BUILT: tuple[tuple[str, str], ...] = (
-    ("mapping: fused 3D objects", "issue 4, in progress: run `rag3dsg map runs/demo/capture` by hand"),
-    ("semantics, edges, graph.json and the Rerun recording", "issue 5"),
-)
+from shared.sim.scenes import generate_world
+from shared.sim.trajectory import lap_duration_s
 
 
 @dataclass
 class DemoConfig:
-    """The demo run: a short synthetic capture and everything built from it."""
+    """The demo run: one lap of a synthetic scene and everything built from it."""
 
     out: Path = Path("runs/demo")
     """Directory that keeps world.json, the capture and every output of the demo."""
@@ -30,16 +37,36 @@ class DemoConfig:
     """Layout of the synthetic world: office, living_room or kitchen."""
     seed: int = 7
     """Seed of the synthetic world and its sensor noise."""
-    seconds: float = 10.0
-    """Length of the synthetic capture in seconds."""
+    seconds: Optional[float] = None
+    """Length of the synthetic capture in seconds; None drives one full lap of the patrol loop."""
+    camera_rate_hz: float = 3.0
+    """Frame rate of the simulated camera (see the module docs for why it is below the D435's 30 Hz)."""
     overwrite: bool = True
     """Replace the previous demo run in --out."""
     sim: SimConfig = field(default_factory=SimConfig)
-    """Sensor and world settings of the synthetic run (scene, seed, seconds and out are taken from above)."""
+    """Sensor and world settings of the synthetic run (scene, seed, seconds, camera rate and out are taken from above)."""
+    build: BuildConfig = field(default_factory=lambda: demo_build_config())
+    """The build of the capture (capture and out are set by the demo; providers default to the simulated ones)."""
 
 
-def run_demo(config: DemoConfig, progress=None) -> list[tuple[str, str]]:
-    """Run every stage that exists; return (stage, result) rows for the summary table."""
+def demo_build_config() -> BuildConfig:
+    """`rag3dsg build` as the demo runs it: simulated providers, every frame of the 3 Hz capture."""
+    config = BuildConfig(ingest=CaptureReaderConfig(frame_stride=1))
+    config.perception.segmenter = "simulated"
+    config.perception.embedder = "simulated"
+    config.providers.vlm = "simulated"
+    return config
+
+
+def demo_seconds(config: DemoConfig) -> float:
+    if config.seconds is not None:
+        return float(config.seconds)
+    return float(math.ceil(lap_duration_s(generate_world(config.scene, config.seed).patrol_loop)))
+
+
+def run_demo(config: DemoConfig, progress: Optional[Callable[[str, int, int], None]] = None
+             ) -> tuple[list[tuple[str, str]], BuildResult]:
+    """Run every stage; return (stage, result) rows for the summary table, and the build."""
     import shutil
 
     from edge_agent.config import AgentConfig
@@ -47,7 +74,8 @@ def run_demo(config: DemoConfig, progress=None) -> list[tuple[str, str]]:
 
     out = Path(config.out)
     sim = config.sim
-    sim.scene, sim.seed, sim.seconds, sim.overwrite = config.scene, config.seed, config.seconds, config.overwrite
+    sim.scene, sim.seed, sim.seconds, sim.overwrite = config.scene, config.seed, demo_seconds(config), config.overwrite
+    sim.camera.rate_hz = config.camera_rate_hz
     sim.out = out / "sim"
     capture_dir = out / "capture"
     if capture_dir.exists():
@@ -56,7 +84,7 @@ def run_demo(config: DemoConfig, progress=None) -> list[tuple[str, str]]:
         shutil.rmtree(capture_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / "demo_config.yaml")
-    summary = run_sim(sim, progress=progress)
+    summary = run_sim(sim, progress=(lambda d, t: progress("rendering", d, t)) if progress else None)
     rows = [("synthetic world and sensor streams", describe(summary))]
 
     agent = AgentConfig()
@@ -72,5 +100,19 @@ def run_demo(config: DemoConfig, progress=None) -> list[tuple[str, str]]:
         f"{poses['interpolated']} frames posed by interpolation, {poses['imu_propagated']} by IMU, "
         f"{poses['unposed']} unposed, {sum(capture.dropped.values())} dropped",
     ))
-    rows += [(stage, f"not in the demo yet ({issue})") for stage, issue in NOT_YET_BUILT]
-    return rows
+
+    build = config.build
+    build.capture, build.out = capture.capture_dir, out / "build"
+    result = build_graph(build, progress=progress)
+    metrics = result.metrics
+    mapping, graph = metrics.get("mapping", {}), metrics.get("graph", {})
+    rows.append(("mapping (simulated segmenter)",
+                 f"{metrics['objects']} objects from {metrics['frames']} frames; recall {mapping.get('recall', float('nan')):.3f}, "
+                 f"duplicates {mapping.get('duplicates', '?')}"))
+    rows.append(("semantics (simulated VLM, re-shot, RAG)",
+                 f"{metrics['nodes']} nodes ({metrics['background_nodes']} background); node precision "
+                 f"{graph.get('node_precision', float('nan')):.3f}"))
+    rows.append(("edges (geometric rules)",
+                 f"{metrics['edges']} edges; edge precision {graph.get('edge_precision', float('nan')):.3f}"))
+    rows.append(("outputs", f"{build.out}/graph.json, metrics.json, graph.rrd (open with `rerun {build.out}/graph.rrd`)"))
+    return rows, result

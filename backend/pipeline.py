@@ -5,22 +5,30 @@
     mapping     segments -> local objects (back-projection, outlier removal, dynamic downsampling)
                 -> fusion into global objects (Algorithm 1), with periodic maintenance
     export      objects (points, embeddings, crops, provenance) + the Rerun recording
-    [semantics, edges and graph.json follow with the semantics issue]
+    semantics   per object: crop captions, re-shot, uncertainty, consensus caption, background
+                pruning; across objects: object-level RAG (backend/semantics/stage.py)
+    edges       candidate pairs by the dynamic threshold -> relations (backend/graph/build.py)
+    graph       graph.json, metrics.json and the Rerun review
 
-`rag3dsg map CAPTURE --out RUN` runs it; the resolved config is saved in RUN.
+`rag3dsg map CAPTURE --out RUN` runs the first four (`build_map`), `rag3dsg build CAPTURE --out
+RUN` all of them (`build_graph`); the resolved config is saved in RUN.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from backend.edges.candidates import EdgeCandidateConfig
 from backend.export.objects import save_objects
+from backend.graph.build import assemble_graph, build_edges
+from backend.graph.scene_graph import SceneGraph
 from backend.ingest.capture_reader import CaptureReadStats, CaptureReaderConfig, CaptureReader
 from backend.ingest.frames import PosedFrame
 from backend.mapping.fusion import FusionConfig, FusionStats, make_object_map
@@ -28,8 +36,10 @@ from backend.mapping.local_objects import LocalExtractionConfig, extract_local_o
 from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
 from backend.mapping.objects import MapObject
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
+from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers
+from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
 from backend.viz.rerun_log import RerunLog, VizConfig
-from shared.config import save_config
+from shared.config import config_to_dict, save_config
 from shared.sim.world import World
 
 
@@ -100,10 +110,13 @@ def _processed_rate(first: PosedFrame, last: PosedFrame, frames: int) -> float |
     return (frames - 1) / span_s if frames > 1 and span_s > 0 else None
 
 
-def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = None) -> MapResult:
+def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = None,
+              viz: RerunLog | None = None) -> MapResult:
+    """Ingest, perception and mapping of one capture. `viz`: a recording to log into and leave
+    open (build_graph's); by default the run gets its own map.rrd."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    save_config(config, out / "map_config.yaml")
+    save_config(config, out / ("build_config.yaml" if viz is not None else "map_config.yaml"))
     world = load_world_beside(config.capture)
 
     # ingest
@@ -116,7 +129,9 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     object_map = make_object_map(config.fusion)
     maintainer = MapMaintainer(config.maintenance)
     sample = config.fusion.sample_config()
-    viz = RerunLog(out / "map.rrd", config.viz) if config.viz.enabled else None
+    own_viz = viz is None
+    if own_viz and config.viz.enabled:
+        viz = RerunLog(out / "map.rrd", config.viz)
 
     seconds = Counter()
     seen_pixels: Counter = Counter()
@@ -163,6 +178,117 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     })
     if viz is not None:
         viz.log_objects(objects, last_frame, final=True)
-        viz.close()
+        if own_viz:
+            viz.close()
     return MapResult(objects, frames, reader.stats, seen_pixels, dict(seconds), out, world, seen_any_depth,
                      object_map.totals)
+
+
+@dataclass
+class BuildConfig(MapConfig):
+    """`rag3dsg build`: one capture to a scene graph (mapping, semantics, edges)."""
+
+    out: Path = Path("runs/build")
+    """Run directory for graph.json, metrics.json, the objects, the Rerun recording and the resolved config."""
+    semantics: SemanticsConfig = field(default_factory=SemanticsConfig)
+    """The method (or the passive baseline / an ablation) and its parameters."""
+    providers: SemanticProvidersConfig = field(default_factory=SemanticProvidersConfig)
+    """Which captioner, merger, background and relation judges run."""
+    edges: EdgeCandidateConfig = field(default_factory=EdgeCandidateConfig)
+    """Which object pairs are asked for a relation."""
+
+
+@dataclass
+class BuildResult:
+    graph: SceneGraph
+    semantics: list[ObjectSemantics]
+    map: MapResult
+    metrics: dict
+    out: Path
+
+
+def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | None,
+                  progress: Callable[[int, int], None] | None = None):
+    """Semantics and edges of fused objects: (semantics, edges, providers, seconds per stage)."""
+    from backend.perception.embedding import TextEncoder
+
+    providers = make_providers(config.providers, world)
+    text_encoder = TextEncoder(config.providers.text)
+    point_labels = None
+    if world is not None and config.providers.vlm == "simulated":
+        from backend.semantics.world_labels import WorldLabeler
+
+        labeler = WorldLabeler(world)
+        point_labels = lambda obj: labeler.label(obj.points)  # noqa: E731
+    t0 = time.perf_counter()
+    semantics = describe_objects(objects, providers, config.semantics, text_encoder, point_labels, progress)
+    t1 = time.perf_counter()
+    edges = build_edges(objects, semantics, providers.relations, config.edges)
+    t2 = time.perf_counter()
+    return semantics, edges, providers, {"semantics": t1 - t0, "edges": t2 - t1}
+
+
+def _versions() -> dict[str, str]:
+    from importlib import metadata
+
+    from backend.llm.prompt_files import prompt_versions
+    from backend.semantics.lexicon import default_lexicon
+
+    versions = {}
+    for package in ("rag3dsg", "numpy", "open3d", "rerun-sdk", "scikit-learn", "openai", "onnxruntime", "torch"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    versions["prompts"] = prompt_versions()
+    versions["lexicon"] = default_lexicon().version
+    return versions
+
+
+def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] | None = None) -> BuildResult:
+    """The whole backend on one capture; writes graph.json, metrics.json and graph.rrd into config.out."""
+    from backend.viz.rerun_graph import blueprint, log_graph
+
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    viz = RerunLog(out / "graph.rrd", config.viz, recording_name="build", default_blueprint=blueprint()) \
+        if config.viz.enabled else None
+    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz)
+    semantics, edges, providers, seconds = run_semantics(
+        mapped.objects, config, mapped.world, (lambda d, t: progress("semantics", d, t)) if progress else None)
+    graph = assemble_graph(mapped.objects, semantics, edges, provenance={
+        "capture": str(config.capture),
+        "config": config_to_dict(config),
+        "providers": {**providers.names(), "segmenter": config.perception.segmenter, "embedder": config.perception.embedder},
+        "versions": _versions(),
+    })
+    graph.save(out / "graph.json")
+    metrics = run_metrics(mapped, graph, providers, {**mapped.seconds_per_stage, **seconds})
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n", encoding="utf-8")
+    if viz is not None:
+        log_graph(viz, graph, semantics)
+        viz.close()
+    return BuildResult(graph, semantics, mapped, metrics, out)
+
+
+def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProviders, seconds: dict[str, float]) -> dict:
+    """metrics.json: sizes, timings, provider usage and, on simulated captures, accuracy."""
+    usage = providers.usage()
+    metrics: dict = {
+        "frames": mapped.frames,
+        "objects": len(mapped.objects),
+        "nodes": len(graph.nodes),
+        "background_nodes": sum(n.is_background for n in graph.nodes),
+        "edges": len(graph.edges),
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        "usage": {"calls": usage.calls, "cached_calls": usage.cached_calls, "prompt_tokens": usage.prompt_tokens,
+                  "completion_tokens": usage.completion_tokens, "cost_usd": round(usage.cost_usd, 6),
+                  "by_role": usage.by_role},
+    }
+    if mapped.world is not None and mapped.seen_pixels:
+        from backend.eval.graph_metrics import evaluate_graph
+        from backend.eval.mapping_metrics import evaluate_mapping
+
+        metrics["mapping"] = asdict(evaluate_mapping(mapped.objects, mapped.world, mapped.seen_pixels))
+        metrics["graph"] = asdict(evaluate_graph(graph, mapped.objects, mapped.world))
+    return metrics

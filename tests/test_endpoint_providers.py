@@ -30,7 +30,7 @@ def server(monkeypatch: pytest.MonkeyPatch):
 
 def client_for(server: FakeOpenAIServer) -> ChatClient:
     return ChatClient(ChatClientConfig(base_url=server.base_url, model="llava-test", api_key_env=KEY_ENV,
-                                       max_retries=1, initial_backoff_s=0.01, max_backoff_s=0.01))
+                                       max_retries=1, initial_backoff_s=0.01, max_backoff_s=0.01, cache_dir=None))
 
 
 def crop(value: int = 90, **kwargs) -> ImageQuery:

@@ -44,7 +44,7 @@ def server():
 
 
 def make_client(server: FakeOpenAIServer, **overrides) -> ChatClient:
-    settings = dict(base_url=server.base_url, model="test-model", api_key_env=KEY_ENV, max_retries=3,
+    settings = dict(base_url=server.base_url, model="test-model", api_key_env=KEY_ENV, max_retries=3, cache_dir=None,
                     initial_backoff_s=0.01, max_backoff_s=0.02, timeout_s=5.0)
     settings.update(overrides)
     return ChatClient(ChatClientConfig(**settings))

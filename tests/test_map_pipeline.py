@@ -11,7 +11,7 @@ import pytest
 from backend.cli import main as rag3dsg
 from backend.export.objects import load_objects
 from backend.ingest.capture_reader import CaptureReaderConfig
-from backend.pipeline import MapConfig, build_map
+from backend.pipeline import BuildConfig, MapConfig, build_graph, build_map
 from edge_agent.config import AgentConfig
 from edge_agent.run import run_agent
 from shared.sim.pipeline import SimConfig, run_sim
@@ -73,16 +73,24 @@ def majority_label(obj) -> str | None:
 
 @pytest.mark.slow
 def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_shared, tmp_path):
-    """All 200 real frames of the team's 7-Scenes excerpt, the default config (stride 5)."""
+    """All 200 real frames of the team's 7-Scenes excerpt, the default config (stride 5), built
+    to a scene graph with the embedded CPU providers."""
     capture = tmp_path / "kitchen"
     assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(capture)]) == 0
-    config = MapConfig(capture=capture, out=tmp_path / "run")
-    config.perception.yolox_depth.yolox.model_path = str(team_shared / "models" / "yolox_nano.onnx")
-    result = build_map(config)
+    config = BuildConfig(capture=capture, out=tmp_path / "run")
+    model = str(team_shared / "models" / "yolox_nano.onnx")
+    config.perception.yolox_depth.yolox.model_path = model
+    config.providers.detector_captioner.yolox.model_path = model
+    built = build_graph(config)
+    result = built.map
+    assert built.graph.provenance["providers"]["captioner"] == "yolox-captioner"
+    captions = [n.caption for n in built.graph.nodes]
+    assert any("table" in c for c in captions) and any("chair" in c for c in captions), captions
     labels = [majority_label(o) for o in result.objects]
     assert labels.count("dining table") == 1, labels
     assert labels.count("chair") >= 2, labels
     assert labels.count("cup") >= 1, labels
     cup = next(o for o in result.objects if majority_label(o) == "cup")
     assert max(cup.extent()) < 0.4  # a mug-sized object, not the table top it stands on
-    assert (tmp_path / "run" / "map.rrd").exists() and (tmp_path / "run" / "objects.json").exists()
+    for name in ("graph.rrd", "objects.json", "graph.json", "metrics.json"):
+        assert (tmp_path / "run" / name).exists(), name

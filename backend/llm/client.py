@@ -66,8 +66,8 @@ class ChatClientConfig:
     """Sampling temperature; 0 makes answers as repeatable as the server allows (and cacheable)."""
     max_tokens: int = 256
     """Completion token limit per request."""
-    cache_dir: Optional[str] = None
-    """Folder of the response cache (relative paths from the working directory); None disables caching."""
+    cache_dir: Optional[str] = ".rag3dsg-cache/llm"
+    """Folder of the response cache (relative paths from the working directory), so a re-run costs nothing; None disables caching."""
     price_per_1k_prompt_tokens_usd: float = 0.0025
     """US dollars per 1000 prompt tokens, for the run's cost (GPT-4o's list price at writing; 0 for local servers)."""
     price_per_1k_completion_tokens_usd: float = 0.01

@@ -54,7 +54,8 @@ def object_color(object_id: int) -> np.ndarray:
 class RerunLog:
     """A Rerun recording stream saved to `path`."""
 
-    def __init__(self, path: Path, config: VizConfig, application_id: str = "rag3dsg", recording_name: str = "map") -> None:
+    def __init__(self, path: Path, config: VizConfig, application_id: str = "rag3dsg", recording_name: str = "map",
+                 default_blueprint=None) -> None:
         import rerun as rr
 
         self.rr = rr
@@ -64,7 +65,7 @@ class RerunLog:
         self.stream.send_recording_name(recording_name)
         if config.spawn_viewer:
             self.stream.spawn()
-        self.stream.save(str(self.path))
+        self.stream.save(str(self.path), default_blueprint=default_blueprint)
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._trajectory: list[np.ndarray] = []
         self._processed = 0

@@ -1,0 +1,108 @@
+"""Scene-graph quality against the synthetic world's ground truth (node and edge precision).
+
+A node is matched to the ground-truth instance holding the majority of its fused object's votes
+(see mapping_metrics). Following the paper's human evaluation on Replica (precision, valid
+count, duplicates), here measured instead of judged:
+
+- valid nodes: not marked background and with a caption other than "invalid";
+- a valid node is correct when it is matched to an object of interest and its caption names
+  that object's category (the category, a synonym, or a generic name such as "table" for a
+  desk: `backend.semantics.lexicon.names_category`);
+- node precision = correct / valid;
+- duplicates: valid nodes matched to an instance that another valid node is already matched to
+  (per instance, matched valid nodes - 1), whatever their captions: a fragment of an object
+  shown as a second node is a duplicate whether it is named right or not;
+- background recall: of the nodes matched to the floor, walls or ceiling, the share marked
+  background;
+- edge precision: of the edges between matched nodes, the share whose relation the world
+  records for that ordered pair ("near" also counts where the world has any relation).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Sequence
+
+from backend.eval.mapping_metrics import majority_instance
+from backend.graph.scene_graph import SceneGraph
+from backend.mapping.objects import MapObject
+from backend.semantics.lexicon import names_category
+from backend.semantics.providers import INVALID_CAPTION
+from shared.sim.world import World
+
+
+@dataclass
+class GraphMetrics:
+    nodes: int
+    valid_nodes: int
+    correct_nodes: int
+    node_precision: float
+    duplicates: int
+    background_nodes: int
+    background_recall: float
+    """Share of the nodes matched to structural surfaces that were marked background (nan if none)."""
+    edges: int
+    scored_edges: int
+    correct_edges: int
+    edge_precision: float
+    """nan when no edge joins two matched nodes."""
+
+    def summary(self) -> str:
+        return (f"node precision {self.node_precision:.3f} ({self.correct_nodes}/{self.valid_nodes} valid of {self.nodes}), "
+                f"duplicates {self.duplicates}, background recall {self.background_recall:.2f}, "
+                f"edge precision {self.edge_precision:.3f} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges)")
+
+
+def _world_relations(world: World) -> dict[tuple[int, int], set[str]]:
+    relations: dict[tuple[int, int], set[str]] = {}
+    for r in world.relations:
+        relations.setdefault((r.subject, r.object), set()).add(r.relation)
+    return relations
+
+
+def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], world: World, min_purity: float = 0.5) -> GraphMetrics:
+    """`objects`: the fused objects the graph's nodes were built from (same ids)."""
+    by_id = {o.id: o for o in objects}
+    interest = {o.id: o for o in world.objects_of_interest()}
+    structural = {o.id for o in world.objects if o.structural}
+    match = {n.id: majority_instance(by_id[n.id], min_purity) if n.id in by_id else None for n in graph.nodes}
+    valid = correct = 0
+    named: Counter = Counter()
+    on_structure = marked = 0
+    for node in graph.nodes:
+        instance = match[node.id]
+        if instance in structural:
+            on_structure += 1
+            marked += int(node.is_background)
+        if node.is_background or node.caption == INVALID_CAPTION:
+            continue
+        valid += 1
+        if instance is not None:
+            named[instance] += 1
+        if instance in interest and names_category(node.caption, interest[instance].category):
+            correct += 1
+    relations = _world_relations(world)
+    scored = right = 0
+    for edge in graph.edges:
+        a, b = match.get(edge.source), match.get(edge.target)
+        if a is None or b is None or a == b:
+            continue
+        scored += 1
+        truth = relations.get((a, b), set())
+        if edge.relation in truth or (edge.relation == "near" and (truth or relations.get((b, a)))):
+            right += 1
+    nan = float("nan")
+    return GraphMetrics(
+        nodes=len(graph.nodes),
+        valid_nodes=valid,
+        correct_nodes=correct,
+        node_precision=correct / valid if valid else nan,
+        duplicates=sum(n - 1 for n in named.values() if n > 1),
+        background_nodes=sum(n.is_background for n in graph.nodes),
+        background_recall=marked / on_structure if on_structure else nan,
+        edges=len(graph.edges),
+        scored_edges=scored,
+        correct_edges=right,
+        edge_precision=right / scored if scored else nan,
+    )

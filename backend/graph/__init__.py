@@ -1,0 +1,1 @@
+"""The scene graph: typed nodes and edges, and graph.json."""

@@ -1,0 +1,132 @@
+"""Object-level RAG (paper section 3.2, "Object-level RAG: contextual rectification").
+
+After the uncertainty step every object has a consensus caption c_hat and a reliability s_hat.
+Background objects are set aside (the paper prunes them with a VLM on the crop most similar to
+the re-shot). Of the rest, the most reliable half (`document_fraction`) forms the object
+document: their final caption is c_hat. Every other object retrieves the nearest document
+object in 3D (`k` = 1, the paper's best setting: more neighbours degraded its results) and is
+re-captioned from a composite image, its re-shot beside its best crop, with the anchor's
+caption as context.
+
+Objects whose consensus caption is "invalid" never enter the document, however reliable: the
+document must only hold captions that can serve as context.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Optional, Sequence
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from backend.semantics.providers import INVALID_CAPTION, ImageQuery
+
+
+@dataclass
+class RagConfig:
+    """How the object document is built and how uncertain objects retrieve their context."""
+
+    document_fraction: float = 0.5
+    """Share of the non-background objects, most reliable first, that form the object document (the paper: 50%)."""
+    k: int = 1
+    """Document objects retrieved per uncertain object (the paper's default and best: 1)."""
+    retrieval: Literal["nearest", "random"] = "nearest"
+    """"nearest": the 3D-nearest document objects (by box centre); "random": any document objects (the random-RAG ablation)."""
+    selection: Literal["reliability", "random"] = "reliability"
+    """Which objects form the document: the most reliable, or a random share (the "without uncertainty guidance" ablation)."""
+    composite_height_px: int = 224
+    """Each half of the composite image is a square of this side, pixels."""
+    seed: int = 0
+    """Seed of the random ablations."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.document_fraction <= 1.0:
+            raise ValueError(f"RagConfig.document_fraction must be in (0, 1], got {self.document_fraction}")
+        if self.k < 1:
+            raise ValueError(f"RagConfig.k must be >= 1, got {self.k}")
+        if self.retrieval not in ("nearest", "random") or self.selection not in ("reliability", "random"):
+            raise ValueError(f"RagConfig: unknown retrieval {self.retrieval!r} or selection {self.selection!r}")
+
+
+@dataclass
+class RagCandidate:
+    """What RAG needs to know about one non-background object."""
+
+    id: int
+    reliability: float
+    consensus_caption: str
+    center: np.ndarray
+
+
+@dataclass
+class RagPlan:
+    """Which objects are the document, and which anchor each other object retrieves."""
+
+    document: list[int]
+    anchors: dict[int, list[int]]
+    """Uncertain object id -> the document object ids retrieved for it, nearest first."""
+
+
+def plan_rag(candidates: Sequence[RagCandidate], config: RagConfig) -> RagPlan:
+    """The object document and, for every object outside it, its retrieved anchors."""
+    rng = np.random.default_rng(config.seed)
+    valid = [c for c in candidates if c.consensus_caption != INVALID_CAPTION]
+    size = int(np.ceil(config.document_fraction * len(candidates))) if candidates else 0
+    if config.selection == "reliability":
+        ranked = sorted(valid, key=lambda c: (-c.reliability, c.id))
+    else:
+        ranked = [valid[i] for i in rng.permutation(len(valid))]
+    document = ranked[: min(size, len(valid))]
+    document_ids = {c.id for c in document}
+    anchors: dict[int, list[int]] = {}
+    rest = [c for c in candidates if c.id not in document_ids]
+    if not document or not rest:
+        return RagPlan([c.id for c in document], {c.id: [] for c in rest})
+    k = min(config.k, len(document))
+    if config.retrieval == "nearest":
+        tree = cKDTree(np.stack([np.asarray(c.center, float) for c in document]))
+        _, index = tree.query(np.stack([np.asarray(c.center, float) for c in rest]), k=k)
+        index = np.asarray(index).reshape(len(rest), k)
+        for c, row in zip(rest, index):
+            anchors[c.id] = [document[int(i)].id for i in row]
+    else:
+        for c in rest:
+            anchors[c.id] = [document[int(i)].id for i in rng.choice(len(document), size=k, replace=False)]
+    return RagPlan([c.id for c in document], anchors)
+
+
+def anchor_context(anchor_captions: Sequence[str]) -> str:
+    """The context handed to the captioner: the anchors' captions, nearest first."""
+    return "; ".join(anchor_captions)
+
+
+def _fit(image: np.ndarray, height: int, width: int, nearest: bool) -> np.ndarray:
+    """`image` scaled to `height` rows (aspect kept, at most `width` columns) and padded with
+    zeros on the right to exactly `width` columns."""
+    h, w = image.shape[:2]
+    scale = min(height / h, width / w)
+    size = (max(1, int(round(w * scale))), max(1, int(round(h * scale))))
+    resized = cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+    out = np.zeros((height, width) + image.shape[2:], dtype=image.dtype)
+    out[: resized.shape[0], : resized.shape[1]] = resized
+    return out
+
+
+def composite_query(reshot: ImageQuery, crop: ImageQuery, height_px: int) -> ImageQuery:
+    """The re-shot (left half) beside the crop (right half): each half is `height_px` square, the
+    image scaled to fit with its aspect kept and padded with black, so the halves split at
+    width // 2. Instance images (simulation) and masks, when both halves have them, are joined
+    the same way with nearest-neighbour scaling (padding is id 0 / False)."""
+    def halves(left: np.ndarray, right: np.ndarray, nearest: bool) -> np.ndarray:
+        return np.concatenate([_fit(left, height_px, height_px, nearest), _fit(right, height_px, height_px, nearest)], axis=1)
+
+    rgb = halves(reshot.rgb, crop.rgb, nearest=False)
+    instance: Optional[np.ndarray] = None
+    if reshot.instance is not None and crop.instance is not None:
+        instance = halves(reshot.instance.astype(np.uint16), crop.instance.astype(np.uint16), nearest=True)
+    mask: Optional[np.ndarray] = None
+    if reshot.mask is not None and crop.mask is not None:
+        mask = halves(reshot.mask.astype(np.uint8), crop.mask.astype(np.uint8), nearest=True) > 0
+    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind="composite")

@@ -1,0 +1,199 @@
+"""The semantics stage: fused objects -> captioned, verified, rectified nodes (paper section 3.2).
+
+Per object (`describe_object`):
+    crop captions     the captioner names each of the top-k crops (best crop first)
+    re-shot           the best virtual view of the object's points is rendered and captioned
+    uncertainty       similarities of the crop captions to the re-shot caption, KMeans K = 3,
+                      consensus cluster and reliability s_hat
+    consensus         the merger turns the consensus captions and the re-shot caption into c_hat
+    background        the background judge looks at the crop most similar to the re-shot
+Across objects (`rectify`):
+    object-level RAG  the most reliable half keeps c_hat; every other object is re-captioned
+                      from its re-shot beside its best crop, with its nearest reliable object's
+                      caption as context
+
+`SemanticsConfig.mode` selects the paper's method ("full"), its passive baseline (captions of
+the top-3 crops, majority vote, no re-shot, no RAG) or one of the ablations: "no_reshot" (the
+medoid crop caption is the reference and no re-shot image is made), "no_rag" (c_hat is final),
+"random_rag" (anchors drawn at random from the document), "no_uncertainty" (the document is a
+random half instead of the most reliable half).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Optional, Sequence
+
+import numpy as np
+
+from backend.mapping.objects import MapObject
+from backend.semantics.caption_rules import RuleCaptionMerger
+from backend.semantics.factory import SemanticProviders
+from backend.semantics.lexicon import canonical, normalize
+from backend.semantics.providers import INVALID_CAPTION, ImageQuery
+from backend.semantics.rag import RagCandidate, RagConfig, anchor_context, composite_query, plan_rag
+from backend.semantics.reshot import ReshotResult, prior_directions_of, reshoot
+from backend.semantics.reshot_views import ReshotConfig
+from backend.semantics.uncertainty import (
+    CaptionConsensus,
+    UncertaintyConfig,
+    consensus_without_reshot,
+    estimate_reliability,
+    passive_majority_caption,
+)
+
+Mode = Literal["full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty"]
+MODES: tuple[str, ...] = ("full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
+
+
+@dataclass
+class SemanticsConfig:
+    """The semantics stage: which method or ablation, and its parameters."""
+
+    mode: Mode = "full"
+    """"full" (the paper's method), "passive" (baseline) or an ablation: no_reshot, no_rag, random_rag, no_uncertainty."""
+    crop_captions: int = 5
+    """Captioned crops per object, the most confident first (the paper's top-k)."""
+    passive_crops: int = 3
+    """Crops the passive baseline votes over (the paper: top-3)."""
+    prune_background: bool = True
+    """Ask the background judge about each object's best crop and mark walls, floors and ceilings."""
+    reshot: ReshotConfig = field(default_factory=ReshotConfig)
+    """Candidate views, their scores and the rendering of the re-shot."""
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    """KMeans over the caption similarities."""
+    rag: RagConfig = field(default_factory=RagConfig)
+    """The object document and retrieval."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"SemanticsConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if self.crop_captions < 1 or self.passive_crops < 1:
+            raise ValueError(f"crop_captions and passive_crops must be >= 1, got {self.crop_captions}, {self.passive_crops}")
+
+    def rag_config(self) -> RagConfig:
+        """The RAG settings this mode implies."""
+        rag = RagConfig(**{**self.rag.__dict__})
+        if self.mode == "random_rag":
+            rag.retrieval = "random"
+        if self.mode == "no_uncertainty":
+            rag.selection = "random"
+        return rag
+
+
+@dataclass
+class ObjectSemantics:
+    """Everything the semantics stage decided about one object, for the graph and for review."""
+
+    object_id: int
+    crop_queries: list[ImageQuery]
+    crop_captions: list[str]
+    reshot: Optional[ReshotResult] = None
+    reshot_caption: Optional[str] = None
+    consensus: Optional[CaptionConsensus] = None
+    consensus_caption: str = INVALID_CAPTION
+    merge_rule: str = ""
+    reliability: float = 0.0
+    best_crop: int = 0
+    """Index (into crop_queries) of the crop most similar to the re-shot caption."""
+    is_background: bool = False
+    rag_anchor: Optional[int] = None
+    final_caption: str = INVALID_CAPTION
+    caption_rule: str = ""
+    """How final_caption was reached: the merge rule, "rag", "passive majority", ..."""
+
+    @property
+    def tag(self) -> str:
+        return canonical(self.final_caption) if self.final_caption != INVALID_CAPTION else INVALID_CAPTION
+
+
+def crop_queries(obj: MapObject, k: int) -> list[ImageQuery]:
+    """The object's k most confident crops that kept their pixels, as captioner queries."""
+    queries = []
+    for crop in obj.crops:
+        if crop.image is None or crop.image.size == 0:
+            continue
+        queries.append(ImageQuery(rgb=crop.image, instance=crop.instance, mask=crop.mask, kind="crop"))
+        if len(queries) == k:
+            break
+    return queries
+
+
+def _merge(providers: SemanticProviders, captions: list[str], reference: str) -> tuple[str, str]:
+    if isinstance(providers.merger, RuleCaptionMerger):
+        decision = providers.merger.merge_with_reason(captions, reference)
+        return decision.caption, decision.rule
+    return providers.merger.merge(captions, reference), providers.merger.name
+
+
+def describe_object(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig, text_encoder,
+                    point_labels: Optional[np.ndarray] = None) -> ObjectSemantics:
+    """Captions, re-shot, uncertainty, consensus caption and background flag of one object."""
+    k = config.passive_crops if config.mode == "passive" else config.crop_captions
+    queries = crop_queries(obj, k)
+    captions = [providers.captioner.caption(q) for q in queries]
+    result = ObjectSemantics(obj.id, queries, captions)
+    if config.mode == "passive":
+        if captions:
+            majority = passive_majority_caption(captions, top_k=config.passive_crops)
+            result.final_caption = result.consensus_caption = majority
+            result.reliability = sum(normalize(c) == normalize(majority) for c in captions) / len(captions)
+            result.best_crop = next(i for i, c in enumerate(captions) if normalize(c) == normalize(majority))
+        result.caption_rule = "passive majority"
+    else:
+        if config.mode == "no_reshot":
+            consensus = consensus_without_reshot(captions, text_encoder, config.uncertainty)
+        else:
+            result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot, point_labels)
+            result.reshot_caption = providers.captioner.caption(result.reshot.best.to_image_query())
+            consensus = estimate_reliability(captions, result.reshot_caption, text_encoder, config.uncertainty)
+        result.consensus = consensus
+        result.reliability = float(consensus.reliability)
+        if len(consensus.similarities):
+            result.best_crop = int(np.argmax(consensus.similarities))
+        reference = consensus.reference_caption
+        if consensus.consensus_captions or reference:
+            result.consensus_caption, result.merge_rule = _merge(providers, consensus.consensus_captions, reference)
+        result.final_caption = result.consensus_caption
+        result.caption_rule = result.merge_rule
+    if config.prune_background and queries:
+        result.is_background = providers.background.is_background(queries[result.best_crop], result.final_caption)
+    return result
+
+
+def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], providers: SemanticProviders,
+            config: SemanticsConfig) -> None:
+    """Object-level RAG over all objects (in place): uncertain objects get re-captioned with context."""
+    if config.mode in ("passive", "no_rag"):
+        return
+    by_id = {o.id: o for o in objects}
+    candidates = [RagCandidate(s.object_id, s.reliability, s.consensus_caption, by_id[s.object_id].center())
+                  for s in semantics if not s.is_background]
+    plan = plan_rag(candidates, config.rag_config())
+    entries = {s.object_id: s for s in semantics}
+    for object_id, anchors in plan.anchors.items():
+        item = entries[object_id]
+        if not anchors or not item.crop_queries:
+            continue
+        context = anchor_context([entries[a].final_caption for a in anchors])
+        crop = item.crop_queries[item.best_crop]
+        query = crop if item.reshot is None else composite_query(item.reshot.best.to_image_query(), crop,
+                                                                 config.rag.composite_height_px)
+        item.final_caption = providers.captioner.caption(query, context=context)
+        item.rag_anchor = anchors[0]
+        item.caption_rule = "rag"
+
+
+def describe_objects(objects: Sequence[MapObject], providers: SemanticProviders, config: SemanticsConfig, text_encoder,
+                     point_labels: Optional[Callable[[MapObject], np.ndarray]] = None,
+                     progress: Optional[Callable[[int, int], None]] = None) -> list[ObjectSemantics]:
+    """The whole stage: every object described, then rectified by RAG. `point_labels` (simulation
+    only) gives each object's per-point ground-truth ids for its re-shot's instance image."""
+    semantics = []
+    for i, obj in enumerate(objects):
+        labels = point_labels(obj) if point_labels is not None else None
+        semantics.append(describe_object(obj, providers, config, text_encoder, labels))
+        if progress:
+            progress(i + 1, len(objects))
+    rectify(semantics, objects, providers, config)
+    return semantics

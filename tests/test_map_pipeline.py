@@ -94,3 +94,49 @@ def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_sh
     assert max(cup.extent()) < 0.4  # a mug-sized object, not the table top it stands on
     for name in ("graph.rrd", "objects.json", "graph.json", "metrics.json"):
         assert (tmp_path / "run" / name).exists(), name
+
+
+def endpoint_answer(request):
+    """The fake VLM/LLM's answers, chosen by which prompt the request carries."""
+    from tests.doubles.openai_server import Scripted
+
+    text = "\n".join(request.texts())
+    if "object_relation" in text:
+        return Scripted('{"object_relation": "near", "reason": "they are close"}')
+    if '"possible_tags"' in text:
+        return Scripted('```json\n{"reason": "all agree", "possible_tags": ["chair"], "object_tag": "chair"}\n```')
+    if '"answer": "yes" or "no"' in text:
+        return Scripted('{"answer": "no", "category": null}')
+    return Scripted("a chair")
+
+
+def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_capture, tmp_path, monkeypatch):
+    """`rag3dsg build` with every role on the endpoint (a local fake server): graph.json is written,
+    usage is counted in metrics.json, and a second build answers every call from the cache."""
+    from tests.doubles.openai_server import FakeOpenAIServer
+
+    monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test-never-logged")
+    with FakeOpenAIServer(endpoint_answer) as server:
+        args = [str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
+                "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
+                "--providers.vlm", "endpoint", "--providers.llm", "endpoint", "--providers.relations", "endpoint",
+                "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
+                "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY",
+                "--providers.vlm-endpoint.cache-dir", str(tmp_path / "cache"), "--viz.no-enabled",
+                "--maintenance.min-observations", "1"]
+        assert rag3dsg(["build", *args, "--out", str(tmp_path / "first")]) == 0
+        first_requests = len(server.requests)
+        assert first_requests > 0 and any(r.images() for r in server.requests)
+        assert rag3dsg(["build", *args, "--out", str(tmp_path / "second")]) == 0
+        assert len(server.requests) == first_requests  # the re-run cost nothing
+    graph = json.loads((tmp_path / "first" / "graph.json").read_text())
+    assert graph["nodes"] and all(n["caption"] for n in graph["nodes"])
+    assert graph["provenance"]["providers"]["captioner"] == "openai:llava-test"
+    first = json.loads((tmp_path / "first" / "metrics.json").read_text())["usage"]
+    second = json.loads((tmp_path / "second" / "metrics.json").read_text())["usage"]
+    assert first["calls"] - first["cached_calls"] == first_requests and first["prompt_tokens"] > 0 and first["cost_usd"] > 0
+    assert second["cached_calls"] == second["calls"] > 0 and second["cost_usd"] == 0
+    for run in ("first", "second"):
+        for path in (tmp_path / run).rglob("*"):
+            if path.is_file() and path.suffix in (".json", ".yaml"):
+                assert "sk-test-never-logged" not in path.read_text()

@@ -40,8 +40,10 @@ class SemanticProvidersConfig:
     """The embedded captioner (YOLOX-Nano; its model path, or RAG3DSG_YOLOX_ONNX)."""
     vlm_endpoint: ChatClientConfig = field(default_factory=ChatClientConfig)
     """The VLM endpoint (GPT-4o by default; vLLM serving LLaVA or Ollama through base_url)."""
-    llm_endpoint: Optional[ChatClientConfig] = None
-    """The LLM endpoint for merging and relations; None uses vlm_endpoint."""
+    separate_llm_endpoint: bool = False
+    """Send merging and relation calls to llm_endpoint (False: they go to vlm_endpoint too)."""
+    llm_endpoint: ChatClientConfig = field(default_factory=ChatClientConfig)
+    """The LLM endpoint for merging and relations, when separate_llm_endpoint is set."""
     merger_rules: RuleMergerConfig = field(default_factory=RuleMergerConfig)
     """The rule engine's settings."""
     geometric: GeometricRuleConfig = field(default_factory=GeometricRuleConfig)
@@ -65,6 +67,8 @@ class SemanticProviders:
     relations: RelationJudge
     clients: list = field(default_factory=list)
     """The endpoint clients in use (for usage and provenance)."""
+    parallel_calls: int = 1
+    """Objects described at once: the endpoint's concurrency limit, 1 for local providers."""
 
     def names(self) -> dict[str, str]:
         return {"captioner": self.captioner.name, "background": self.background.name,
@@ -92,7 +96,7 @@ def make_providers(config: SemanticProvidersConfig, world: Optional[World] = Non
         from backend.llm.client import ChatClient
 
         vlm_client = ChatClient(config.vlm_endpoint)
-        llm_client = ChatClient(config.llm_endpoint) if config.llm_endpoint is not None else vlm_client
+        llm_client = ChatClient(config.llm_endpoint) if config.separate_llm_endpoint else vlm_client
         clients = [vlm_client] if llm_client is vlm_client else [vlm_client, llm_client]
 
     if config.vlm == "simulated":
@@ -125,4 +129,5 @@ def make_providers(config: SemanticProvidersConfig, world: Optional[World] = Non
         from backend.semantics.endpoint_providers import EndpointRelationJudge
 
         relations = EndpointRelationJudge(llm_client)
-    return SemanticProviders(captioner, background, merger, relations, clients)
+    parallel = vlm_client.config.max_concurrency if config.vlm == "endpoint" else 1
+    return SemanticProviders(captioner, background, merger, relations, clients, parallel)

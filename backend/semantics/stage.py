@@ -189,11 +189,25 @@ def describe_objects(objects: Sequence[MapObject], providers: SemanticProviders,
                      progress: Optional[Callable[[int, int], None]] = None) -> list[ObjectSemantics]:
     """The whole stage: every object described, then rectified by RAG. `point_labels` (simulation
     only) gives each object's per-point ground-truth ids for its re-shot's instance image."""
-    semantics = []
-    for i, obj in enumerate(objects):
+    def one(obj: MapObject) -> ObjectSemantics:
         labels = point_labels(obj) if point_labels is not None else None
-        semantics.append(describe_object(obj, providers, config, text_encoder, labels))
-        if progress:
-            progress(i + 1, len(objects))
+        return describe_object(obj, providers, config, text_encoder, labels)
+
+    semantics: list[ObjectSemantics] = []
+    if providers.parallel_calls > 1:
+        # Endpoint calls wait on the network: describe several objects at once, within the
+        # client's concurrency limit; results keep the objects' order.
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=providers.parallel_calls) as pool:
+            for item in pool.map(one, objects):
+                semantics.append(item)
+                if progress:
+                    progress(len(semantics), len(objects))
+    else:
+        for obj in objects:
+            semantics.append(one(obj))
+            if progress:
+                progress(len(semantics), len(objects))
     rectify(semantics, objects, providers, config)
     return semantics

@@ -18,6 +18,10 @@ from backend.semantics.providers import ImageQuery
 from tests.doubles.fixed_box_detector import FixedBoxDetector
 
 
+NO_BORDER = DetectorCaptionerConfig(border_fraction=0)
+"""The fixed-box doubles answer in the coordinates of the image they are given: no border."""
+
+
 def _box_mask(shape, x0, y0, x1, y1):
     mask = np.zeros(shape, bool)
     mask[y0:y1, x0:x1] = True
@@ -39,7 +43,7 @@ def test_box_mask_iou_is_exact_on_pixel_boxes():
 
 
 def test_the_box_matching_the_mask_names_it_not_the_more_confident_one_around_it():
-    captioner = DetectorCaptioner(detector=_table_and_cup())
+    captioner = DetectorCaptioner(NO_BORDER, detector=_table_and_cup())
     rgb = np.zeros((100, 100, 3), np.uint8)
     assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 41, 36, 55, 54))) == "cup"
     assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 12, 32, 90, 90))) == "dining table"
@@ -51,17 +55,17 @@ def test_the_box_matching_the_mask_names_it_not_the_more_confident_one_around_it
 
 def test_without_a_mask_the_most_confident_box_at_the_centre_names_it():
     rgb = np.zeros((100, 100, 3), np.uint8)
-    assert DetectorCaptioner(detector=_table_and_cup()).caption(ImageQuery(rgb)) == "dining table"
+    assert DetectorCaptioner(NO_BORDER, detector=_table_and_cup()).caption(ImageQuery(rgb)) == "dining table"
     cup_first = FixedBoxDetector([("cup", 0.8, (40, 40, 60, 60)), ("dining table", 0.7, (0, 0, 100, 100))])
-    assert DetectorCaptioner(detector=cup_first).caption(ImageQuery(rgb)) == "cup"
+    assert DetectorCaptioner(NO_BORDER, detector=cup_first).caption(ImageQuery(rgb)) == "cup"
     off_centre = FixedBoxDetector([("cup", 0.8, (0, 0, 20, 20))])
-    assert DetectorCaptioner(detector=off_centre).caption(ImageQuery(rgb)) == "object"
-    assert DetectorCaptioner(detector=FixedBoxDetector([])).caption(ImageQuery(rgb)) == "object"
+    assert DetectorCaptioner(NO_BORDER, detector=off_centre).caption(ImageQuery(rgb)) == "object"
+    assert DetectorCaptioner(NO_BORDER, detector=FixedBoxDetector([])).caption(ImageQuery(rgb)) == "object"
 
 
 def test_context_is_ignored_and_config_is_checked():
     detector = _table_and_cup()
-    captioner = DetectorCaptioner(DetectorCaptionerConfig(no_detection_caption="thing"), detector=detector)
+    captioner = DetectorCaptioner(DetectorCaptionerConfig(no_detection_caption="thing", border_fraction=0), detector=detector)
     rgb = np.zeros((100, 100, 3), np.uint8)
     query = ImageQuery(rgb, mask=_box_mask((100, 100), 41, 36, 55, 54))
     assert captioner.caption(query, context="There is a sofa near the object.") == captioner.caption(query) == "cup"
@@ -107,3 +111,31 @@ def test_yolox_captioner_names_the_7scenes_frame0_objects(team_shared):
     x0, y0, x1, y1 = regions["cup"]
     crop = np.ascontiguousarray(rgb[y0 - 20 : y1 + 20, x0 - 20 : x1 + 20])  # a crop around the mug, no mask
     assert captioner.caption(ImageQuery(crop)) == "cup"
+
+
+class RecordingDetector:
+    """Test double: remembers the image it was given and reports one box at its centre."""
+
+    def __init__(self, half: float = 10.0):
+        self.seen = None
+        self.half = half
+
+    def detect(self, rgb):
+        from backend.perception.yolox import COCO_CLASSES, BoxDetection
+
+        self.seen = rgb
+        h, w = rgb.shape[:2]
+        box = (w / 2 - self.half, h / 2 - self.half, w / 2 + self.half, h / 2 + self.half)
+        return [BoxDetection(box, 0.9, COCO_CLASSES.index("cup"))]
+
+
+def test_small_images_get_a_grey_border_and_boxes_come_back_in_image_coordinates():
+    detector = RecordingDetector()
+    captioner = DetectorCaptioner(DetectorCaptionerConfig(border_fraction=0.5), detector=detector)
+    crop = np.full((60, 40, 3), 200, np.uint8)
+    chosen = captioner.choose(ImageQuery(crop))
+    assert detector.seen.shape == (120, 100, 3) and detector.seen[0, 0, 0] == 114  # 30 px of border each side
+    np.testing.assert_allclose(chosen.box_xyxy, (10, 20, 30, 40))  # the framed centre, shifted back
+    big = np.full((480, 640, 3), 200, np.uint8)
+    captioner.choose(ImageQuery(big))
+    assert detector.seen.shape == big.shape  # whole frames are left as they are

@@ -85,7 +85,9 @@ def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_sh
     result = built.map
     assert built.graph.provenance["providers"]["captioner"] == "yolox-captioner"
     captions = [n.caption for n in built.graph.nodes]
-    assert any("table" in c for c in captions) and any("chair" in c for c in captions), captions
+    # YOLOX-Nano names the table and the mugs from their crops; the chairs' best crops (a few
+    # slats of a backrest) it does not, so they stay "object" (see the semantics issue note).
+    assert "dining table" in captions and "cup" in captions, captions
     labels = [majority_label(o) for o in result.objects]
     assert labels.count("dining table") == 1, labels
     assert labels.count("chair") >= 2, labels

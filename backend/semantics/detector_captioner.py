@@ -15,9 +15,10 @@ the one it gives without.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
+import cv2
 import numpy as np
 
 from backend.perception.yolox import BoxDetection, YoloxConfig
@@ -40,10 +41,16 @@ class DetectorCaptionerConfig:
     """Least intersection-over-union of a box with the query's mask for the box to name it, 0..1."""
     no_detection_caption: str = "object"
     """The caption when no detection qualifies."""
+    border_fraction: float = 0.5
+    """Grey border added on every side, as a fraction of the image's larger side, before detection (0 = none)."""
+    border_below_px: int = 320
+    """Only images whose larger side is below this many pixels (crops, not whole frames) get the border."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_mask_iou <= 1.0:
             raise ValueError(f"DetectorCaptionerConfig.min_mask_iou must be in (0, 1], got {self.min_mask_iou!r}")
+        if self.border_fraction < 0:
+            raise ValueError(f"DetectorCaptionerConfig.border_fraction must be >= 0, got {self.border_fraction!r}")
         if not self.no_detection_caption.strip():
             raise ValueError(
                 f"DetectorCaptionerConfig.no_detection_caption must be a phrase, got {self.no_detection_caption!r}"
@@ -81,9 +88,23 @@ class DetectorCaptioner(Captioner):
             detector = YoloxDetector(self.config.yolox)
         self.detector = detector
 
+    def _detect(self, rgb: np.ndarray) -> list[BoxDetection]:
+        """Detections in image coordinates. YOLOX learnt objects at the scale of whole scenes and
+        misses one that fills its input: a tight crop of a mug gave nothing, the same crop inside
+        a grey border of half its size a cup at 0.8 (7-Scenes, frames 0-195)."""
+        border = int(round(self.config.border_fraction * max(rgb.shape[:2])))
+        if border <= 0 or max(rgb.shape[:2]) >= self.config.border_below_px:
+            return list(self.detector.detect(rgb))
+        framed = cv2.copyMakeBorder(rgb, border, border, border, border, cv2.BORDER_CONSTANT, value=(114, 114, 114))
+        shifted = []
+        for d in self.detector.detect(framed):
+            x0, y0, x1, y1 = d.box_xyxy
+            shifted.append(replace(d, box_xyxy=(x0 - border, y0 - border, x1 - border, y1 - border)))
+        return shifted
+
     def choose(self, image: ImageQuery) -> BoxDetection | None:
         """The detection that names the image, or None."""
-        detections = sorted(self.detector.detect(image.rgb), key=lambda d: -d.score)
+        detections = sorted(self._detect(image.rgb), key=lambda d: -d.score)
         if image.mask is not None:
             mask = np.asarray(image.mask, dtype=bool)
             if not mask.any():

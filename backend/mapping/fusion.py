@@ -57,11 +57,13 @@ from dataclasses import dataclass, field
 from typing import Literal, Optional, Union
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from backend.mapping.baseline import FixedVoxelConfig, FixedVoxelPolicy
 from backend.mapping.downsample import SampleConfig, cap_points, downsample
 from backend.mapping.objects import Crop, LocalObject, MapObject
+from backend.mapping.overlap import CandidateRows, ObjectGeometry, nn_count, nn_ratio, ratio_to
+
+__all__ = ["FusionConfig", "FusionStats", "ObjectMap", "DynamicPolicy", "make_object_map", "nn_count", "nn_ratio", "top_crops"]
 
 
 @dataclass
@@ -128,53 +130,6 @@ class DynamicPolicy:
 Policy = Union[DynamicPolicy, FixedVoxelPolicy]
 
 
-def nn_count(query_points: np.ndarray, tree: cKDTree, radius: float) -> int:
-    """How many of `query_points` have a neighbour in `tree` at most `radius` metres away."""
-    if len(query_points) == 0:
-        return 0
-    # The query stops searching beyond the bound, so far-apart clouds cost almost nothing.
-    dist, _ = tree.query(query_points, k=1, distance_upper_bound=np.nextafter(radius, np.inf))
-    return int(np.count_nonzero(dist <= radius))
-
-
-def nn_ratio(query_points: np.ndarray, target: Union[cKDTree, np.ndarray], radius: float) -> float:
-    """Fraction of `query_points` whose nearest neighbour in `target` is at most `radius` metres away."""
-    if len(query_points) == 0:
-        return 0.0
-    tree = target if isinstance(target, cKDTree) else cKDTree(np.asarray(target, dtype=np.float64))
-    return nn_count(query_points, tree, radius) / len(query_points)
-
-
-@dataclass
-class _Geometry:
-    """Cached per-object geometry; `tree` is built on first use."""
-
-    lo: np.ndarray
-    hi: np.ndarray
-    sqrt_diag: float
-    points: np.ndarray
-    tree: Optional[cKDTree] = None
-
-    @classmethod
-    def of(cls, points: np.ndarray) -> _Geometry:
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        return cls(lo, hi, float(np.sqrt(np.linalg.norm(hi - lo))), points)
-
-    def kdtree(self) -> cKDTree:
-        if self.tree is None:
-            # Trees are rebuilt after every merge and queried a few times: the faster,
-            # unbalanced build wins (3.5 vs 6.7 ms for 20k points, queries equally fast).
-            self.tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
-        return self.tree
-
-
-def _ratio_to(points: np.ndarray, target: _Geometry, radius: float) -> float:
-    """nn_ratio of `points` against a cached object; only points inside its box grown by
-    `radius` can have a neighbour that close, so only those are queried (same result)."""
-    inside = np.all((points >= target.lo - radius) & (points <= target.hi + radius), axis=1)
-    return nn_count(points[inside], target.kdtree(), radius) / len(points)
-
-
 @dataclass
 class FusionStats:
     """Counters of the last `integrate` call, for benchmarks and logs."""
@@ -214,7 +169,7 @@ class ObjectMap:
             DynamicPolicy(self.config) if self.config.method == "dynamic" else FixedVoxelPolicy(self.config.fixed_voxel)
         )
         self._objects: dict[int, MapObject] = {}
-        self._geometry: dict[int, _Geometry] = {}
+        self._geometry: dict[int, ObjectGeometry] = {}
         self._next_id = 0
         self.stats = FusionStats()
         self.totals = FusionStats()
@@ -239,10 +194,10 @@ class ObjectMap:
         """The voxel edge this map's method gives a cloud, metres."""
         return self.policy.sample.voxel_size(points)
 
-    def geometry(self, object_id: int) -> _Geometry:
+    def geometry(self, object_id: int) -> ObjectGeometry:
         geo = self._geometry.get(object_id)
         if geo is None:
-            geo = self._geometry[object_id] = _Geometry.of(self.get(object_id).points)
+            geo = self._geometry[object_id] = ObjectGeometry.of(self.get(object_id).points)
         return geo
 
     def nn_radius(self, id_a: int, id_b: int) -> float:
@@ -252,7 +207,7 @@ class ObjectMap:
     def overlap_ratio(self, query_id: int, target_id: int, min_radius_m: float = 0.0) -> float:
         """Fraction of `query_id`'s points within the nn radius (at least `min_radius_m`) of `target_id`'s points."""
         radius = max(self.nn_radius(query_id, target_id), min_radius_m)
-        return _ratio_to(self.get(query_id).points, self.geometry(target_id), radius)
+        return ratio_to(self.get(query_id).points, self.geometry(target_id), radius)
 
     def near_pairs(self, min_radius_m: float = 0.0) -> list[tuple[int, int]]:
         """Pairs (a, b), a < b, whose boxes overlap once grown by their nn radius (at least `min_radius_m`)."""
@@ -306,8 +261,8 @@ class ObjectMap:
                 raise ValueError(f"local object {index}'s embedding has {len(embedding)} dims, the map's objects have {dim}")
         return points, embedding
 
-    def _candidate_rows(self, ids: list[int]) -> _CandidateRows:
-        return _CandidateRows.build(ids, [self.geometry(i) for i in ids], [self._objects[i].embedding for i in ids])
+    def _candidate_rows(self, ids: list[int]) -> CandidateRows:
+        return CandidateRows.build(ids, [self.geometry(i) for i in ids], [self._objects[i].embedding for i in ids])
 
     def _label_allows(self, label: Optional[str], object_id: int) -> bool:
         if label is None or not self.config.keep_detector_labels_apart:
@@ -316,7 +271,7 @@ class ObjectMap:
         return not votes or votes.most_common(1)[0][0] == label
 
     def _best_match(
-        self, points: np.ndarray, embedding: np.ndarray, rows: _CandidateRows, label: Optional[str] = None
+        self, points: np.ndarray, embedding: np.ndarray, rows: CandidateRows, label: Optional[str] = None
     ) -> Optional[int]:
         if len(rows.ids) == 0:
             return None
@@ -328,7 +283,7 @@ class ObjectMap:
             near &= np.array([self._label_allows(label, i) for i in rows.ids])
         spatial = np.zeros(len(rows.ids))
         for r in np.flatnonzero(near):
-            spatial[r] = _ratio_to(points, rows.geometry[r], float(radius[r]))
+            spatial[r] = ratio_to(points, rows.geometry[r], float(radius[r]))
         self.stats.nn_tests += int(np.count_nonzero(near))
         if self.config.require_overlap:
             candidate = (spatial > 0) & (spatial >= self.config.min_overlap_ratio)
@@ -417,37 +372,6 @@ class ObjectMap:
             self.get(object_id)
             del self._objects[object_id]
             self._geometry.pop(object_id, None)
-
-
-@dataclass
-class _CandidateRows:
-    """The global objects a frame is matched against, stacked for vectorised prefiltering."""
-
-    ids: list[int]
-    geometry: list[_Geometry]
-    lo: np.ndarray
-    hi: np.ndarray
-    sqrt_diag: np.ndarray
-    embeddings: np.ndarray
-
-    @classmethod
-    def build(cls, ids: list[int], geometry: list[_Geometry], embeddings: list[np.ndarray]) -> _CandidateRows:
-        if not ids:
-            empty = np.zeros((0, 3))
-            return cls([], [], empty, empty, np.zeros(0), np.zeros((0, 0), dtype=np.float32))
-        return cls(
-            list(ids),
-            list(geometry),
-            np.stack([g.lo for g in geometry]),
-            np.stack([g.hi for g in geometry]),
-            np.array([g.sqrt_diag for g in geometry]),
-            np.stack(embeddings).astype(np.float32),
-        )
-
-    def refresh(self, row: int, geometry: _Geometry, embedding: np.ndarray) -> None:
-        self.geometry[row] = geometry
-        self.lo[row], self.hi[row], self.sqrt_diag[row] = geometry.lo, geometry.hi, geometry.sqrt_diag
-        self.embeddings[row] = embedding
 
 
 def make_object_map(config: Optional[FusionConfig] = None) -> ObjectMap:

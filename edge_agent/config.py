@@ -3,6 +3,7 @@ saved as `agent_config.yaml` inside every capture directory.
 
     edge-agent run --config deploy/jetson/agent.yaml                  # live sensors
     edge-agent run --sim office --seed 7 --seconds 20 --out DIR       # the synthetic world
+    edge-agent run --sim office --stream.enabled --stream.zenoh.listen tcp/0.0.0.0:7447   # and stream it
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from edge_agent.sensors.ch110_serial import Ch110Config
 from edge_agent.sensors.lio import LioConfig
 from edge_agent.sensors.realsense import RealSenseConfig
 from edge_agent.sinks.mcap_recorder import RecorderConfig
+from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
 from edge_agent.sync.pairing import PairingConfig
 from edge_agent.sync.poses import PoseConfig
@@ -101,6 +103,8 @@ class AgentConfig:
     """Queue sizes."""
     health: HealthConfig = field(default_factory=HealthConfig)
     """Health reporting."""
+    stream: StreamConfig = field(default_factory=StreamConfig)
+    """Live streaming over Zenoh with backfill (off unless stream.enabled)."""
 
     def validate(self) -> None:
         from shared.topics import validate_robot_name
@@ -113,3 +117,4 @@ class AgentConfig:
         if self.health.interval_s <= 0:
             raise ValueError(f"health.interval_s must be positive, got {self.health.interval_s}")
         self.recorder.validate()
+        self.stream.validate()

@@ -9,6 +9,9 @@
          odometry states (IMU-propagated across gaps), or is flagged unposed
       -> record /camera/pose and /camera/pose_status per colour frame
       -> health: /agent/health and the console, every interval
+    and, with stream.enabled, every message the recorder writes is also published on Zenoh
+    (edge_agent/sinks/zenoh_publisher.py) and kept findable for backfill queries; after the
+    capture closes the end is announced and backfill is served for the linger time.
     ... until stopped (SIGINT/SIGTERM) or the sources run dry; then everything pending is
     decided and written and the capture is closed cleanly.
 
@@ -33,6 +36,7 @@ from edge_agent.health import HealthMonitor, StreamCounters
 from edge_agent.queues import SampleQueue
 from edge_agent.sensors.base import ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource
 from edge_agent.sinks.mcap_recorder import McapRecorder
+from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamStats
 from edge_agent.sync.clock import ClockAligner, ClockAlignConfig
 from edge_agent.sync.pairing import ColorDepthPairer
 from edge_agent.sync.poses import CameraPoser, PoseEstimate
@@ -62,6 +66,8 @@ class CaptureSummary:
     """Process CPU time (all threads) during the run."""
     image_latency_ns: list[int] = field(default_factory=list)
     """Per colour/depth frame: host time when written minus its capture stamp (meaningful in real time only)."""
+    stream: StreamStats | None = None
+    """What the Zenoh streamer published, dropped and backfilled (None when streaming was off)."""
 
 
 class EdgePipeline:
@@ -75,6 +81,7 @@ class EdgePipeline:
         self.virtual_time = virtual_time
         self.recorder = McapRecorder(config.recorder)
         save_config(config, self.recorder.capture_dir / "agent_config.yaml")
+        self.streamer = EdgeStreamer(config.robot, config.stream).attach(self.recorder) if config.stream.enabled else None
         # A replay as fast as possible waits for room instead of dropping: no device is waiting.
         self.queues = {
             "color": SampleQueue("color", config.queues.image_capacity // 2, block_when_full=virtual_time),
@@ -119,6 +126,9 @@ class EdgePipeline:
     # the worker ------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> CaptureSummary:
         started, cpu_started = time.monotonic(), time.process_time()
+        stream_stats: StreamStats | None = None
+        if self.streamer is not None:
+            self.streamer.start()
         self._write_static_tf()
         for source in self.sources:
             source.start(self._on_sample)
@@ -136,8 +146,12 @@ class EdgePipeline:
                 source.stop()
             self._process_queues()
             self._resolve_poses(self.poser.flush())
-            self._maybe_report_health(force=True)
-            self.recorder.close()
+            try:
+                self._maybe_report_health(force=True)
+                self.recorder.close()
+            finally:
+                if self.streamer is not None:
+                    stream_stats = self.streamer.finish()
         stats = self.recorder.stats()
         return CaptureSummary(
             capture_dir=self.recorder.capture_dir,
@@ -148,6 +162,7 @@ class EdgePipeline:
             wall_seconds=time.monotonic() - started,
             cpu_seconds=time.process_time() - cpu_started,
             image_latency_ns=list(self._image_latency_ns),
+            stream=stream_stats,
         )
 
     def _process_queues(self) -> None:
@@ -283,6 +298,14 @@ class EdgePipeline:
                     "steps": str(health.steps),
                 }
                 levels[f"clock {clock.name}"] = DiagnosticLevel.WARN if health.anomalies else DiagnosticLevel.OK
+        if self.streamer is not None:
+            stream = self.streamer.stats()
+            extra["stream"] = {"message": "connected" if stream.connected else "no Zenoh session",
+                               "published": str(stream.published_total), "dropped": str(stream.dropped_total),
+                               "queued": str(stream.queued_messages), "backfill_queries": str(stream.backfill.queries),
+                               "backfill_messages": str(stream.backfill.messages),
+                               **{f"dropped {name}": str(count) for name, count in sorted(stream.dropped.items())}}
+            levels["stream"] = DiagnosticLevel.OK if stream.connected else DiagnosticLevel.WARN
         depths = {name: len(q) for name, q in self.queues.items()}
         snapshot = self.health.report(now, self.counters, depths, extra, levels)
         self.recorder.write(topics.AGENT_HEALTH, messages.encode(messages.diagnostic_array(now, snapshot.diagnostics)), now, now)

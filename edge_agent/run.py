@@ -101,4 +101,8 @@ def describe_summary(summary: CaptureSummary) -> str:
         f"{poses.get('unposed', 0)} unposed",
         "dropped: " + ", ".join(f"{k} {v}" for k, v in summary.dropped.items()),
     ]
+    if summary.stream is not None:
+        stream = summary.stream
+        lines.append(f"stream: {stream.published_total} published, {stream.dropped_total} not streamed (backfill has them), "
+                     f"{stream.backfill.queries} backfill queries answered with {stream.backfill.messages} messages")
     return "\n".join(lines)

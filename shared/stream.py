@@ -12,7 +12,17 @@ Backfill: the agent declares a queryable on `backfill_key(robot)`. A query names
 range of sequence numbers, or of log times optionally restricted to some topics
 (`BackfillRequest.to_parameters`); the agent answers one reply per stored message in the range,
 in sequence order, each on the topic's data key with its CDR payload and attachment, from every
-file of the current capture, including the file being written.
+file of the current capture, including the file being written. The replies' keys are not the
+query's, and many share a key, so the querier must ask with `accept_replies=ReplyKeyExpr.ANY`
+(the agent answers anything else with an error reply saying so) and
+`consolidation=ConsolidationMode.NONE` (Zenoh's default keeps only the latest reply per key).
+Zenoh's own selector parameters (names starting with '_', such as the '_anyke' that
+accept_replies=ANY adds) are ignored by `BackfillRequest.from_parameters`.
+
+End of capture: when the recording closes, the agent puts a `CaptureEnd` (the capture's message
+count, so the last seq is count - 1) on `end_of_capture_key(robot)`, reliably, and answers a
+query on that key with it (an error reply while still recording), for as long as it lingers
+after the recording; a backend that missed the put asks there.
 
 Presence: the agent holds a liveliness token on `liveliness_key(robot)` while it runs, so the
 backend sees robots come and go.
@@ -58,6 +68,39 @@ class StreamAttachment:
         if version != ATTACHMENT_VERSION:
             raise ValueError(f"stream attachment version {version}; this build reads version {ATTACHMENT_VERSION}")
         return cls(seq, log_time_ns)
+
+
+_CAPTURE_END = struct.Struct("<BQ")  # version, message count
+
+
+@dataclass(frozen=True)
+class CaptureEnd:
+    """Announced when the agent's recording closes."""
+
+    message_count: int
+    """Messages in the capture: they are seq 0 .. message_count - 1."""
+
+    def __post_init__(self) -> None:
+        if self.message_count < 0:
+            raise ValueError(f"a capture holds at least 0 messages, got {self.message_count}")
+
+    def to_bytes(self) -> bytes:
+        return _CAPTURE_END.pack(ATTACHMENT_VERSION, self.message_count)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> CaptureEnd:
+        data = bytes(data)
+        if len(data) != _CAPTURE_END.size:
+            raise ValueError(f"capture end must be {_CAPTURE_END.size} bytes, got {len(data)}")
+        version, count = _CAPTURE_END.unpack(data)
+        if version != ATTACHMENT_VERSION:
+            raise ValueError(f"capture end version {version}; this build reads version {ATTACHMENT_VERSION}")
+        return cls(count)
+
+
+def end_of_capture_key(robot: str) -> str:
+    """Where the agent announces (put, and a queryable) that its recording closed: 'rag3dsg/<robot>/@end'."""
+    return f"{ZENOH_PREFIX}/{validate_robot_name(robot)}/@end"
 
 
 def backfill_key(robot: str) -> str:
@@ -111,6 +154,8 @@ class BackfillRequest:
             if not part:
                 continue
             name, sep, value = part.partition("=")
+            if name.startswith("_"):
+                continue  # Zenoh's own selector parameters (_anyke, _time)
             if not sep:
                 raise ValueError(f"backfill parameter {part!r} is not name=value")
             values[name] = value
@@ -128,3 +173,4 @@ class BackfillRequest:
         if self.first_seq is not None:
             return self.first_seq <= seq <= self.last_seq
         return self.start_ns <= log_time_ns <= self.end_ns and (not self.topics or topic in self.topics)
+

@@ -253,3 +253,37 @@ health:
   console: true
   # A stream silent for this long is reported as an error.
   stale_after_s: 2.0
+# Live streaming over Zenoh with backfill (off unless stream.enabled).
+stream:
+  # Publish every recorded message on Zenoh and answer backfill queries while recording.
+  enabled: false
+  # How to reach the backend: peer on the LAN, or client of a router (TLS settings go in extra_json5).
+  zenoh:
+    # peer: talk directly on the LAN; client: go through a Zenoh router.
+    mode: peer
+    # Endpoints to connect to, e.g. ["tcp/192.168.1.10:7447"] (a router in client mode).
+    connect: []
+    # Endpoints to listen on, e.g. ["tcp/0.0.0.0:7447"]; empty lets Zenoh choose in peer mode.
+    listen: []
+    # Discover peers on the LAN by multicast (turn off on networks that block it, and in tests).
+    multicast_scouting: true
+    # Further Zenoh settings: key path -> JSON5 value text, applied last.
+    extra_json5: {}
+  # Zenoh priority of droppable topics (images): below reliable_priority so poses and IMU go first.
+  image_priority: data_low
+  # Zenoh priority of reliable topics (IMU, odometry, poses, TF, camera info, health).
+  reliable_priority: data
+  # Image bytes waiting for the network beyond which new images skip the stream (counted; backfill has them).
+  max_queued_image_bytes: 67108864
+  # Reliable messages waiting for the network beyond which they skip the stream too (counted; backfill has them).
+  max_queued_reliable_messages: 100000
+  # When the recording closes, wait at most this long (seconds) for the queue to go out before the end is announced.
+  drain_timeout_s: 5.0
+  # Seconds between attempts to open the Zenoh session while it cannot be opened (client mode, router down).
+  connect_retry_s: 2.0
+  # What the agent keeps in memory for backfill and how long it keeps serving after the recording.
+  backfill:
+    # Recent messages kept in memory besides the unflushed ones (bytes of CDR); older ones are read from disk.
+    memory_tail_bytes: 67108864
+    # After the recording closes, keep answering backfill this long (seconds), counted again from each query.
+    linger_s: 5.0

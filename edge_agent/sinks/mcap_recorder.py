@@ -23,6 +23,13 @@ most the chunk being filled); every `fsync_interval_s` the open chunk is closed 
 fsynced, so a power cut loses at most that much time. `recover` rebuilds a file whose footer
 never got written. When free disk falls below the low-water mark, droppable topics (images)
 are skipped and counted while IMU, odometry, poses and TF keep being recorded.
+
+Listeners. `add_listener` registers a `RecorderListener` (the Zenoh streamer, the backfill
+store) told about every message the moment it is written, in write order, with its capture
+sequence number (messages written before it in this capture, across split files: the `seq`
+of shared/stream.py), and about every byte range that reaches the operating system. They run
+inside write(), so they must return at once (hand work to their own threads); an exception in
+one is logged and never stops the recording.
 """
 
 from __future__ import annotations
@@ -145,6 +152,21 @@ class RecorderClosedError(RuntimeError):
     """write() after close()."""
 
 
+class RecorderListener:
+    """Told what the recorder writes; every method runs in the writer thread and must return at once."""
+
+    def on_message(self, seq: int, topic: Topic, cdr: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """A message was written; `seq` counts the capture's messages before it (0, 1, 2, ... across files)."""
+
+    def on_flushed(self, path: Path, start_offset: int, end_offset: int, messages_on_disk: int, finished: bool) -> None:
+        """Bytes [start_offset, end_offset) of `path` reached the operating system; together with the ranges
+        before them they hold the capture's messages with seq < messages_on_disk. `finished`: the file is
+        complete (footer written) and gets no more bytes."""
+
+    def on_closed(self, message_count: int) -> None:
+        """The capture is closed: its messages are seq 0 .. message_count - 1, all on disk."""
+
+
 class McapRecorder:
     """Writes one capture; see the module docstring. Use from one writer thread.
 
@@ -170,6 +192,9 @@ class McapRecorder:
         self._sequence: dict[str, int] = {}
         self._skipped: dict[str, int] = {}
         self._closed_chunk_messages = 0
+        self._messages_written = 0
+        self._listeners: list[RecorderListener] = []
+        self._listener_errors = 0
         self._closed_bytes = 0
         self._disk_low = False
         self._free_disk = -1
@@ -201,6 +226,16 @@ class McapRecorder:
                 self._writing_thread = None
                 if self._close_requested:
                     self._close_locked()
+
+    def add_listener(self, listener: RecorderListener) -> None:
+        """Tell `listener` about every message written from now on (add listeners before the first write)."""
+        if not isinstance(listener, RecorderListener):
+            raise TypeError(f"listener must be a RecorderListener, got {type(listener).__name__}")
+        with self._lock:
+            if self._messages_written:
+                raise RuntimeError(f"add listeners before the first write: {self._messages_written} messages already "
+                                   "written, and a listener must see the capture from seq 0")
+            self._listeners.append(listener)
 
     def sync(self) -> None:
         """Close the open chunk and fsync now (the writer calls this itself every fsync_interval_s)."""
@@ -257,11 +292,17 @@ class McapRecorder:
         channel_id = self._channels.get(topic.name)
         if channel_id is None:
             channel_id = self._register(topic)
+            if self._file is not None and self._file.tell() != self._flushed_position:
+                self._chunk_closed()  # registering closed a chunk that holds only earlier messages
         sequence = self._sequence.get(topic.name, 0)
         self._sequence[topic.name] = sequence + 1
         assert self._writer is not None and self._file is not None and self._current is not None
         self._writer.add_message(channel_id, log_time=log_time_ns, data=cdr, publish_time=publish_time_ns, sequence=sequence)
         self._current.add(topic.name, log_time_ns)
+        seq = self._messages_written
+        self._messages_written += 1
+        if self._listeners:
+            self._notify("on_message", seq, topic, cdr, log_time_ns, publish_time_ns)
         self._topics[topic.name].message_count += 1
         if self._file.tell() != self._flushed_position:
             self._chunk_closed()  # add_message closed a chunk: hand it to the OS now (survives SIGKILL)
@@ -309,8 +350,21 @@ class McapRecorder:
     def _chunk_closed(self) -> None:
         assert self._file is not None and self._current is not None
         self._file.flush()
-        self._flushed_position = self._file.tell()
+        start, self._flushed_position = self._flushed_position, self._file.tell()
         self._closed_chunk_messages = self._messages_before_current() + self._current.message_count
+        if self._listeners and self._flushed_position != start:
+            self._notify("on_flushed", self.capture_dir / self._current.path, start, self._flushed_position,
+                         self._closed_chunk_messages, False)
+
+    def _notify(self, method: str, *args: object) -> None:
+        for listener in self._listeners:
+            try:
+                getattr(listener, method)(*args)
+            except Exception:  # a listener's bug must never cost a recorded message
+                self._listener_errors += 1
+                if self._listener_errors <= 10 or self._listener_errors % 1000 == 0:
+                    log.exception("recorder listener %s.%s failed (%d failures so far); recording goes on",
+                                  type(listener).__name__, method, self._listener_errors)
 
     def _messages_before_current(self) -> int:
         return sum(f.message_count for f in self._closed_files)
@@ -337,7 +391,10 @@ class McapRecorder:
         self._closed_files.append(current)
         self._closed_bytes += current.size_bytes
         self._closed_chunk_messages = self._messages_before_current()
-        self._flushed_position = 0
+        start, self._flushed_position = self._flushed_position, 0
+        if self._listeners:
+            self._notify("on_flushed", self.capture_dir / current.path, start, current.size_bytes,
+                         self._closed_chunk_messages, True)
         self._write_metadata()
         log.info("finished %s: %d messages, %d bytes", current.path, current.message_count, current.size_bytes)
 
@@ -351,6 +408,8 @@ class McapRecorder:
         self._closed = True
         self._finish_file()
         self._write_metadata()
+        if self._listeners:
+            self._notify("on_closed", self._messages_written)
 
     def _check_disk(self, now: float) -> None:
         self._next_disk_check = now + self.config.disk_check_interval_s

@@ -126,11 +126,36 @@ def build_command(args: Sequence[str]) -> int:
     return 0
 
 
+def live_command(args: Sequence[str]) -> int:
+    from backend.live import LiveConfig, live_main_args, run_live
+
+    config = parse_cli(LiveConfig, live_main_args(list(args)), prog="rag3dsg live",
+                       description="Follow a robot's Zenoh stream (gaps backfilled from its MCAP), map frames as they "
+                                   "arrive and build the scene graph at the end of the capture. --robot NAME is short "
+                                   "for --source.robot NAME.")
+    try:
+        result = run_live(config)
+    except TimeoutError as error:
+        print(f"rag3dsg live: {error}", file=sys.stderr)
+        return 2
+    stream = result.stream
+    print(f"wrote {result.build.out}: graph.json ({len(result.build.graph.nodes)} nodes, {len(result.build.graph.edges)} "
+          f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "
+          f"messages: {stream.received_live} live, {stream.received_backfill} backfilled)")
+    if not result.complete:
+        print(f"rag3dsg live: the stream was incomplete: {stream.lost_messages} messages lost"
+              f"{', no end-of-capture announcement' if stream.ended_without_announcement else ''} (see stream.json)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "sim": (sim_command, "render a synthetic world's sensor streams and ground truth to a directory"),
     "convert": (convert_command, "convert 7-Scenes, TUM RGB-D, Replica or ScanNet data into a capture"),
     "map": (map_command, "fuse a capture's posed RGB-D frames into 3D objects, with a Rerun recording"),
     "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
+    "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
 }
 

@@ -111,17 +111,18 @@ def _processed_rate(first: PosedFrame, last: PosedFrame, frames: int) -> float |
 
 
 def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = None,
-              viz: RerunLog | None = None) -> MapResult:
+              viz: RerunLog | None = None, reader: CaptureReader | None = None) -> MapResult:
     """Ingest, perception and mapping of one capture. `viz`: a recording to log into and leave
-    open (build_graph's); by default the run gets its own map.rrd."""
+    open (build_graph's); by default the run gets its own map.rrd. `reader`: frames from elsewhere
+    (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / ("build_config.yaml" if viz is not None else "map_config.yaml"))
     world = load_world_beside(config.capture)
 
     # ingest
-    reader = CaptureReader(config.capture, config.ingest)
-    total = reader.count()
+    reader = reader if reader is not None else CaptureReader(config.capture, config.ingest)
+    total = reader.count() if reader.source.replayable else 0
     # perception providers
     segmenter = make_segmenter(config.perception, world=world)
     embedder = make_embedder(config.perception, world=world)
@@ -245,15 +246,17 @@ def _versions() -> dict[str, str]:
     return versions
 
 
-def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] | None = None) -> BuildResult:
-    """The whole backend on one capture; writes graph.json, metrics.json and graph.rrd into config.out."""
+def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] | None = None,
+                reader: CaptureReader | None = None) -> BuildResult:
+    """The whole backend on one capture; writes graph.json, metrics.json and graph.rrd into config.out.
+    `reader`: frames from elsewhere (a live stream), as for build_map."""
     from backend.viz.rerun_graph import blueprint, log_graph
 
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     viz = RerunLog(out / "graph.rrd", config.viz, recording_name="build", default_blueprint=blueprint()) \
         if config.viz.enabled else None
-    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz)
+    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz, reader=reader)
     semantics, edges, providers, seconds = run_semantics(
         mapped.objects, config, mapped.world, (lambda d, t: progress("semantics", d, t)) if progress else None)
     graph = assemble_graph(mapped.objects, semantics, edges, provenance={

@@ -1,6 +1,9 @@
-"""Read a capture (the edge agent's rosbag2 directory of MCAP files, or one .mcap file) as posed RGB-D frames.
+"""Read a capture (the edge agent's rosbag2 directory of MCAP files, one .mcap file, or a live
+stream: any backend.ingest.sources.MessageSource) as posed RGB-D frames.
 
-One pass over the capture in log-time order, holding only a short window of frames in memory:
+One pass over the capture in the agent's write order (the sequence order a live stream delivers
+too, so a stream and its file give the same frames), holding only a short window of frames in
+memory:
 
 - colour: /camera/color/image_raw/compressed (JPEG, decoded with OpenCV to RGB), kept as bytes
   until the frame is kept, so strided-out frames are never decoded;
@@ -30,12 +33,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 
 from backend.ingest.frames import PosedFrame
-from edge_agent.sinks.capture_info import capture_files
-from edge_agent.sinks.recover import has_summary
+from backend.ingest.sources import McapSource, MessageSource
 from shared import messages
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 _HOW_TO_POSE = ("record with the edge agent while FAST-LIO2 odometry runs (it writes /camera/pose per colour frame), "
                 "or bring a public dataset with its poses in through `rag3dsg convert FORMAT SRC --out CAPTURE_DIR`")
 _UNPOSED_LEVELS = (int(messages.DiagnosticLevel.ERROR), int(messages.DiagnosticLevel.STALE))
+_BY_NAME = {topic.name: topic for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS,
+                                            SIM_INSTANCE)}
+_WANTED = frozenset(_BY_NAME)
 
 
 @dataclass
@@ -129,47 +132,27 @@ class _Pending:
 class CaptureReader:
     """A capture as an iterable of PosedFrame; `stats` says what was skipped and why.
 
-    Opening checks the capture (files finished, colour, depth, camera_info and /camera/pose
-    topics present) and raises ValueError / FileNotFoundError naming what is wrong.
+    `capture` is a capture directory or .mcap file (read through McapSource), or any
+    MessageSource (a live stream). Opening checks what can be known before reading (files
+    finished; colour, depth, camera_info and /camera/pose topics present) and raises
+    ValueError / FileNotFoundError naming what is wrong; a stream's topics are checked at its end.
     """
 
-    def __init__(self, path: Path | str, config: CaptureReaderConfig | None = None) -> None:
-        self.path = Path(path)
+    def __init__(self, capture: Path | str | MessageSource, config: CaptureReaderConfig | None = None) -> None:
         self.config = config or CaptureReaderConfig()
         self.config.validate()
-        self.files = capture_files(self.path)
-        self.topics = self._inspect()
+        self.source = capture if isinstance(capture, MessageSource) else McapSource(capture)
+        self.path = getattr(self.source, "path", self.source.description)
+        """The capture's path, or for a stream its description (named in every error)."""
+        self.files: list[Path] = list(getattr(self.source, "files", []))
+        known = self.source.known_topics()
+        if known is not None:
+            _check_topics(self.path, known)
+        self.topics: dict[str, str] = dict(known or {})
+        """Topic -> message type: all of the capture's (files), or those seen so far (a stream)."""
         self.has_instance = SIM_INSTANCE.name in self.topics
         self.has_status = CAMERA_POSE_STATUS.name in self.topics
         self.stats = CaptureReadStats(files=list(self.files))
-
-    def _inspect(self) -> dict[str, str]:
-        topics: dict[str, str] = {}
-        for file in self.files:
-            if not file.is_file():
-                raise FileNotFoundError(f"capture file {file} (listed in the capture's metadata.yaml) does not exist")
-            with open(file, "rb") as stream:
-                if stream.read(8) != b"\x89MCAP0\r\n":
-                    raise ValueError(f"{file} is not an MCAP file (wrong magic bytes); expected a capture directory "
-                                     "written by the edge agent or `rag3dsg convert`, or one of its .mcap files")
-            if not has_summary(file):
-                raise ValueError(f"{file} has no MCAP summary (the recorder did not finish it); "
-                                 f"run `edge-agent recover {file}` first")
-            with open(file, "rb") as stream:
-                summary = make_reader(stream).get_summary()
-            for channel in (summary.channels.values() if summary else ()):
-                schema = summary.schemas.get(channel.schema_id)
-                topics[channel.topic] = schema.name if schema is not None else ""
-        for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO):
-            if topic.name not in topics:
-                raise ValueError(f"capture {self.path} has no {topic.name} topic ({topic.description.split(';')[0]}); "
-                                 f"its topics are {sorted(topics)}")
-        for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS, SIM_INSTANCE):
-            if topic.name in topics and topics[topic.name] not in ("", topic.msgtype):
-                raise ValueError(f"capture {self.path}: topic {topic.name} holds {topics[topic.name]}, expected {topic.msgtype}")
-        if CAMERA_POSE.name not in topics:
-            raise ValueError(f"capture {self.path} has no camera poses (no {CAMERA_POSE.name} topic); {_HOW_TO_POSE}")
-        return topics
 
     def __iter__(self) -> Iterator[PosedFrame]:
         for pending, pose, intrinsics, instance in self._posed(decode=True):
@@ -178,20 +161,20 @@ class CaptureReader:
                 yield frame
 
     def count(self) -> int:
-        """How many frames iterating would yield, without decoding any image (a corrupt JPEG still counts)."""
+        """How many frames iterating would yield, without decoding any image (a corrupt JPEG still counts).
+
+        Only for captures on disk: counting reads the whole capture, which a stream cannot give twice."""
+        if not self.source.replayable:
+            raise ValueError(f"{self.path} is a stream: its frames cannot be counted before they arrive")
         return sum(1 for _ in self._posed(decode=False))
 
     # the pass ----------------------------------------------------------------------------
     def _messages(self) -> Iterator[tuple[str, int, bytes]]:
-        wanted = [COLOR_IMAGE.name, DEPTH_IMAGE.name, CAMERA_INFO.name, CAMERA_POSE.name, CAMERA_POSE_STATUS.name,
-                  SIM_INSTANCE.name]
-        for file in self.files:
-            with open(file, "rb") as stream:
-                try:
-                    for _, channel, message in make_reader(stream).iter_messages(topics=wanted, log_time_order=True):
-                        yield channel.topic, message.log_time, message.data
-                except McapError as error:
-                    raise ValueError(f"{file} could not be read as MCAP: {error}") from error
+        for message in self.source:
+            if message.topic in _WANTED:
+                yield message.topic, message.log_time_ns, message.data
+            elif message.topic not in self.topics:
+                self.topics[message.topic] = ""
 
     def _posed(self, decode: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, np.ndarray | None]]:
         """Posed, kept frames in stamp order (stride and max_frames applied); images still encoded."""
@@ -271,6 +254,10 @@ class CaptureReader:
 
         for topic, log_ns, data in self._messages():
             latest["log"] = max(latest["log"], log_ns)
+            if topic not in self.topics:  # a stream shows its topics as they come
+                self.topics[topic] = _BY_NAME[topic].msgtype
+                self.has_instance = self.has_instance or topic == SIM_INSTANCE.name
+                self.has_status = self.has_status or topic == CAMERA_POSE_STATUS.name
             if topic == COLOR_IMAGE.name:
                 msg = messages.decode(data, COLOR_IMAGE.msgtype)
                 stamp = messages.stamp_ns(msg)
@@ -307,6 +294,8 @@ class CaptureReader:
                 return
         yield from release(final=True)
         stats.unpaired_depth += len(depths)
+        if not self.source.replayable:
+            _check_topics(self.path, self.topics)
         if stats.posed == 0 and stats.color_frames:
             raise ValueError(f"no frame of capture {self.path} has a camera pose ({stats.color_frames} colour frames, "
                              f"{stats.unposed} paired but unposed, {stats.unpaired_color} without depth); {_HOW_TO_POSE}")
@@ -333,6 +322,19 @@ class CaptureReader:
         self.stats.yielded += 1
         return PosedFrame(index=pending.index, stamp_ns=pending.stamp_ns, rgb=rgb, depth_m=depth_m, intrinsics=intrinsics,
                           T_map_camera=pose, instance=instance)
+
+
+def _check_topics(capture: object, topics: dict[str, str]) -> None:
+    """Raise ValueError naming what a capture with these topics lacks to give posed frames."""
+    for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO):
+        if topic.name not in topics:
+            raise ValueError(f"capture {capture} has no {topic.name} topic ({topic.description.split(';')[0]}); "
+                             f"its topics are {sorted(topics)}")
+    for topic in _BY_NAME.values():
+        if topic.name in topics and topics[topic.name] not in ("", topic.msgtype):
+            raise ValueError(f"capture {capture}: topic {topic.name} holds {topics[topic.name]}, expected {topic.msgtype}")
+    if CAMERA_POSE.name not in topics:
+        raise ValueError(f"capture {capture} has no camera poses (no {CAMERA_POSE.name} topic); {_HOW_TO_POSE}")
 
 
 def read_posed_frames(path: Path | str, config: CaptureReaderConfig | None = None,

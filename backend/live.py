@@ -1,0 +1,182 @@
+"""`rag3dsg live --robot NAME --out RUN`: a robot's stream to a scene graph while it drives.
+
+    stream      ZenohLiveSource: every message of the capture in sequence order (gaps backfilled)
+    keep        each message is also written to RUN/capture, an ordinary capture (McapRecorder)
+    ingest      CaptureReader on the stream: the same synchronised, posed frames as the file gives
+    mapping     build_map: each frame is segmented, lifted and fused as it arrives, logged to Rerun
+    graph       at the end of the capture, semantics, edges, graph.json and metrics.json, as
+                `rag3dsg build` makes them (build_graph with the stream's reader)
+
+Since the kept capture holds exactly the received messages, `rag3dsg build RUN/capture` with
+the same config rebuilds the same graph offline. RUN/stream.json says what the stream did
+(messages received live and by backfill, gaps, anything given up).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from backend.ingest.capture_reader import CaptureReader
+from backend.ingest.live_source import LiveSourceConfig, LiveSourceStats, ZenohLiveSource
+from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
+from backend.pipeline import BuildConfig, BuildResult, build_graph
+from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.topics import topic_by_name
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LiveConfig(BuildConfig):
+    """`rag3dsg live`: a robot's Zenoh stream to a scene graph, mapped frame by frame as it arrives."""
+
+    out: Path = Path("runs/live")
+    """Run directory: the received capture, graph.json, metrics.json, stream.json, graph.rrd, the resolved config."""
+    capture: Path = Path("")
+    """Where the received messages are kept as a capture; empty or "." = OUT/capture (must not exist yet)."""
+    source: LiveSourceConfig = field(default_factory=LiveSourceConfig)
+    """The robot to follow (--robot NAME is short for --source.robot NAME), how to reach it, and backfill."""
+    world: Path | None = None
+    """Simulation only: the synthetic world's world.json (in the agent's capture or sim run), copied
+    beside the received capture so simulated providers and ground-truth metrics can use it."""
+    progress_every_s: float = 1.0
+    """Seconds between progress lines (messages, gaps, frames); 0 = none."""
+
+
+@dataclass
+class LiveResult:
+    """What `run_live` produced."""
+
+    build: BuildResult
+    """The graph, semantics, map and metrics, as build_graph gives them."""
+    stream: LiveSourceStats
+    """What the stream did (received, backfilled, lost)."""
+    capture: Path
+    """The received capture."""
+    kept_messages: int
+    """Messages written to the received capture."""
+
+    @property
+    def complete(self) -> bool:
+        """Every message of the capture arrived (nothing given up, and the agent announced the end)."""
+        return not self.stream.lost and not self.stream.ended_without_announcement
+
+
+class _Keep(MessageSource):
+    """Passes a stream on and writes every message to a capture on disk as it goes."""
+
+    def __init__(self, source: MessageSource, recorder: McapRecorder) -> None:
+        self.source, self.recorder = source, recorder
+        self.description = source.description
+        self.written = 0
+        self.unknown_topics: dict[str, int] = {}
+
+    def __iter__(self) -> Iterator[RawMessage]:
+        for message in self.source:
+            try:
+                topic = topic_by_name(message.topic)
+            except KeyError:
+                self.unknown_topics[message.topic] = self.unknown_topics.get(message.topic, 0) + 1
+                log.warning("received capture: %s is not a known topic; not kept", message.topic)
+            else:
+                stamp = header_stamp_ns(message.data, topic.msgtype)
+                if self.recorder.write(topic, message.data, message.log_time_ns,
+                                       stamp if stamp is not None and stamp >= 0 else message.log_time_ns):
+                    self.written += 1
+            yield message
+
+
+class _Progress:
+    """One status line every few seconds, from the stream's counters and the frames mapped."""
+
+    def __init__(self, source: ZenohLiveSource, every_s: float, out=sys.stderr) -> None:
+        self.source, self.every_s, self.out = source, every_s, out
+        self.frames = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="live-progress", daemon=True)
+
+    def __enter__(self) -> _Progress:
+        if self.every_s > 0:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+            self.print_line()
+
+    def on_stage(self, stage: str, done: int, total: int) -> None:
+        if stage == "mapping":
+            self.frames = done
+
+    def line(self) -> str:
+        s = self.source.snapshot()
+        end = "?" if s.end_message_count is None else str(s.end_message_count)
+        return (f"robot {self.source.config.robot} {'present' if s.robot_present else 'away'} | messages {s.delivered}/{end} "
+                f"(live {s.received_live}, backfilled {s.received_backfill}) | gaps pending {s.pending} msgs, "
+                f"lost {s.lost_messages} | frames mapped {self.frames}")
+
+    def print_line(self) -> None:
+        print(self.line(), file=self.out, flush=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self.print_line()
+
+
+def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | None = None) -> LiveResult:
+    """Follow `config.source.robot`'s capture to its end and build its graph (see the module docstring)."""
+    config.source.validate()
+    out = Path(config.out)
+    capture = Path(config.capture) if str(config.capture) not in ("", ".") else out / "capture"
+    config.capture = capture
+    if config.world is not None and not Path(config.world).is_file():
+        raise FileNotFoundError(f"world file {config.world} does not exist (give the world.json of the simulated capture)")
+    recorder = McapRecorder(RecorderConfig(output_dir=capture.parent, capture_name=capture.name))
+    if config.world is not None:
+        shutil.copyfile(config.world, capture / "world.json")  # build_map finds the world beside the capture
+    source = ZenohLiveSource(config.source)
+    kept = _Keep(source, recorder)
+    display = _Progress(source, config.progress_every_s)
+
+    def on_stage(stage: str, done: int, total: int) -> None:
+        display.on_stage(stage, done, total)
+        if progress is not None:
+            progress(stage, done, total)
+
+    try:
+        with display:
+            result = build_graph(config, on_stage, reader=CaptureReader(kept, config.ingest))
+    finally:
+        source.close()
+        recorder.close()
+    stream = source.snapshot()
+    summary = {"robot": config.source.robot, "complete": not stream.lost and not stream.ended_without_announcement,
+               "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
+               "skipped_low_disk": recorder.stats().skipped_low_disk, **asdict(stream)}
+    (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    if stream.lost:
+        log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,
+                  out / "stream.json")
+    return LiveResult(result, stream, capture, kept.written)
+
+
+def live_main_args(args: list[str]) -> list[str]:
+    """`--robot NAME` is short for `--source.robot NAME`."""
+    out = []
+    for arg in args:
+        if arg == "--robot":
+            out.append("--source.robot")
+        elif arg.startswith("--robot="):
+            out.append("--source.robot=" + arg.split("=", 1)[1])
+        else:
+            out.append(arg)
+    return out

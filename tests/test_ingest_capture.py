@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from backend.ingest.capture_reader import (
+    CaptureReader,
     CaptureReaderConfig,
     CaptureReadStats,
     count_posed_frames,
@@ -124,6 +125,17 @@ def test_stride_max_frames_and_depth_truncation(tmp_path):
     expected[expected > 1.2] = 0.0
     np.testing.assert_allclose(frame.depth_m, expected, atol=1e-6)
     assert (frame.depth_m == 0).sum() == (_depth_mm(0) > 1200).sum() > 0
+
+
+def test_counting_first_changes_neither_the_frames_nor_the_stats(tmp_path):
+    """build_map counts before it reads; the stride must keep the same frames and stats must not double."""
+    capture = _regular(tmp_path, n=7)
+    alone = CaptureReader(capture, CaptureReaderConfig(frame_stride=3))
+    expected = [f.index for f in alone]
+    counted = CaptureReader(capture, CaptureReaderConfig(frame_stride=3))
+    assert counted.count() == len(expected) == 3
+    assert [f.index for f in counted] == expected
+    assert counted.stats == alone.stats and counted.stats.color_frames == 7
 
 
 def test_pairing_takes_the_nearest_depth_within_50_ms_and_counts_the_rest(tmp_path):

@@ -177,8 +177,16 @@ class CaptureReader:
                 self.topics[message.topic] = ""
 
     def _posed(self, decode: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, np.ndarray | None]]:
-        """Posed, kept frames in stamp order (stride and max_frames applied); images still encoded."""
-        config, stats = self.config, self.stats
+        """Posed, kept frames in stamp order (stride and max_frames applied); images still encoded.
+
+        Each pass counts into fresh stats (the stride depends on them): a counting pass before the
+        reading one must neither double the counts nor shift which frames the stride keeps. The
+        reading pass counts into `self.stats`."""
+        config = self.config
+        stats = CaptureReadStats(files=list(self.files))
+        if decode:  # count into the caller's object (read_posed_frames hands one in), from zero
+            self.stats.__dict__.update(stats.__dict__)
+            stats = self.stats
         delta = int(seconds_to_ns(float(config.max_pair_delta_s)))
         wait = int(seconds_to_ns(float(config.pose_wait_s)))
         pending: dict[int, _Pending] = {}

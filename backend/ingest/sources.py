@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from edge_agent.sinks.capture_info import capture_files
 from edge_agent.sinks.recover import has_summary
@@ -117,8 +117,10 @@ class McapSource(MessageSource):
         for file in self.files:
             with open(file, "rb") as stream:
                 try:
-                    # file order = the agent's write order = the streamed sequence numbers
-                    for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+                    # File order = the agent's write order = the streamed sequence numbers. The
+                    # linear reader streams chunk by chunk; mcap's seeking reader, asked for file
+                    # order, decompresses every chunk of the file before yielding the first message.
+                    for _, channel, message in NonSeekingReader(stream).iter_messages(log_time_order=False):
                         yield RawMessage(seq, channel.topic, message.log_time, message.data)
                         seq += 1
                 except McapError as error:

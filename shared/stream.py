@@ -1,8 +1,9 @@
 """The streaming contract over Zenoh between the edge agent and the backend (live captures).
 
 Data: every message the agent records is also put on `zenoh_key(robot, topic)` (shared/topics.py)
-with the same CDR bytes as in the MCAP file and a `StreamAttachment`: the message's sequence
-number in the capture (0, 1, 2, ... across all topics, in the order the agent writes messages
+with the same CDR bytes as in the MCAP file and a `StreamAttachment`: the capture's id (a random
+64-bit number per recording, so a restarted agent's capture is never mistaken for the previous
+one), the message's sequence number in the capture (0, 1, 2, ... across all topics, in the order the agent writes messages
 to its MCAP files, so file order and stream order are one order) and its log time (the MCAP log
 time, integer nanoseconds). A gap in the sequence numbers is a lost message (images are sent
 with congestion control DROP), which the backend asks for again; with every gap filled the
@@ -39,8 +40,16 @@ from typing import Optional
 
 from shared.topics import ZENOH_PREFIX, topic_by_name, validate_robot_name
 
-ATTACHMENT_VERSION = 1
-_ATTACHMENT = struct.Struct("<BQq")  # version, sequence number, log time (ns)
+ATTACHMENT_VERSION = 2
+_ATTACHMENT = struct.Struct("<BQqQ")  # version, sequence number, log time (ns), capture id
+
+
+def new_capture_id() -> int:
+    """A fresh 64-bit capture id (random): an agent that restarts under the same robot name starts
+    a new capture, and its sequence numbers, which restart at 0, must not be read as the old ones'."""
+    import secrets
+
+    return secrets.randbits(64)
 
 
 @dataclass(frozen=True)
@@ -51,26 +60,30 @@ class StreamAttachment:
     """Position of the message in the capture, from 0, across all topics, in the order the agent recorded it."""
     log_time_ns: int
     """The message's MCAP log time, integer nanoseconds since the epoch."""
+    capture_id: int = 0
+    """Which capture of the robot the message belongs to (`new_capture_id`, one per recording)."""
 
     def __post_init__(self) -> None:
         if self.seq < 0:
             raise ValueError(f"sequence numbers start at 0, got {self.seq}")
+        if not 0 <= self.capture_id < 2**64:
+            raise ValueError(f"capture id must be an unsigned 64-bit integer, got {self.capture_id}")
 
     def to_bytes(self) -> bytes:
-        return _ATTACHMENT.pack(ATTACHMENT_VERSION, self.seq, self.log_time_ns)
+        return _ATTACHMENT.pack(ATTACHMENT_VERSION, self.seq, self.log_time_ns, self.capture_id)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> StreamAttachment:
         data = bytes(data)
         if len(data) != _ATTACHMENT.size:
             raise ValueError(f"stream attachment must be {_ATTACHMENT.size} bytes, got {len(data)}")
-        version, seq, log_time_ns = _ATTACHMENT.unpack(data)
+        version, seq, log_time_ns, capture_id = _ATTACHMENT.unpack(data)
         if version != ATTACHMENT_VERSION:
             raise ValueError(f"stream attachment version {version}; this build reads version {ATTACHMENT_VERSION}")
-        return cls(seq, log_time_ns)
+        return cls(seq, log_time_ns, capture_id)
 
 
-_CAPTURE_END = struct.Struct("<BQ")  # version, message count
+_CAPTURE_END = struct.Struct("<BQQ")  # version, message count, capture id
 
 
 @dataclass(frozen=True)
@@ -79,23 +92,27 @@ class CaptureEnd:
 
     message_count: int
     """Messages in the capture: they are seq 0 .. message_count - 1."""
+    capture_id: int = 0
+    """The capture that ended (as in its messages' attachments)."""
 
     def __post_init__(self) -> None:
         if self.message_count < 0:
             raise ValueError(f"a capture holds at least 0 messages, got {self.message_count}")
+        if not 0 <= self.capture_id < 2**64:
+            raise ValueError(f"capture id must be an unsigned 64-bit integer, got {self.capture_id}")
 
     def to_bytes(self) -> bytes:
-        return _CAPTURE_END.pack(ATTACHMENT_VERSION, self.message_count)
+        return _CAPTURE_END.pack(ATTACHMENT_VERSION, self.message_count, self.capture_id)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> CaptureEnd:
         data = bytes(data)
         if len(data) != _CAPTURE_END.size:
             raise ValueError(f"capture end must be {_CAPTURE_END.size} bytes, got {len(data)}")
-        version, count = _CAPTURE_END.unpack(data)
+        version, count, capture_id = _CAPTURE_END.unpack(data)
         if version != ATTACHMENT_VERSION:
             raise ValueError(f"capture end version {version}; this build reads version {ATTACHMENT_VERSION}")
-        return cls(count)
+        return cls(count, capture_id)
 
 
 def end_of_capture_key(robot: str) -> str:

@@ -406,3 +406,28 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     build_graph(_simulated(BuildConfig(capture=sim_capture, out=tmp_path / "offline")))
     live, offline = SceneGraph.load(run / "graph.json"), SceneGraph.load(tmp_path / "offline" / "graph.json")
     assert live.nodes and live.nodes == offline.nodes and live.edges == offline.edges
+
+
+def test_a_restarted_agents_new_capture_is_never_mixed_into_the_followed_one(sim_capture):
+    """Sequence numbers restart at 0 with every capture; the capture id keeps them apart."""
+    port = free_tcp_port()
+    agent = AgentDouble(sim_capture, listening(port))
+    n = len(agent.messages)
+    source = ZenohLiveSource(live_config(connecting(port))).start()
+    got: list = []
+    try:
+        agent.wait_for_subscriber()
+        thread = consume(source, got)
+        agent.publish(range(n // 2))
+        for m in agent.messages[: n // 4]:  # another capture of the same robot: seq 0.., and its end
+            agent.publishers[m.topic].put(m.data, attachment=StreamAttachment(m.seq, m.log_time_ns, 7).to_bytes())
+        agent.session.put(end_of_capture_key(ROBOT), CaptureEnd(n // 4, 7).to_bytes())
+        agent.publish(range(n // 2, n))
+        agent.end()
+        thread.join(30)
+        stats = source.snapshot()
+    finally:
+        source.close()
+        agent.close()
+    assert got == agent.messages and stats.lost == [] and stats.end_message_count == n
+    assert stats.capture_id == 0 and stats.other_capture == n // 4 + 1

@@ -45,6 +45,7 @@ class Collector:
 
     def __init__(self, session, robot: str = ROBOT) -> None:
         self.samples: list[tuple[int, str, bytes, int]] = []
+        self.capture_ids: set[int] = set()
         self.qos: dict[str, set] = {}
         self._lock = threading.Lock()
         self.subscriber = session.declare_subscriber(robot_key_expr(robot), self._on_sample)
@@ -54,6 +55,7 @@ class Collector:
         _, topic = parse_zenoh_key(str(sample.key_expr))
         with self._lock:
             self.samples.append((attachment.seq, topic, sample.payload.to_bytes(), attachment.log_time_ns))
+            self.capture_ids.add(attachment.capture_id)
             self.qos.setdefault(topic, set()).add((str(sample.congestion_control), str(sample.priority)))
 
     def __len__(self) -> int:
@@ -118,7 +120,8 @@ def test_the_stream_carries_the_files_bytes_and_order_with_image_qos_below_the_r
     on_disk = file_messages(recorder.capture_dir)
     assert len(list(recorder.capture_dir.glob("*.mcap"))) >= 2  # the seq runs on across split files
     assert sorted(collector.samples) == on_disk == written_list(plan)
-    assert ends == [CaptureEnd(len(plan))]
+    assert ends == [CaptureEnd(len(plan), streamer.store.capture_id)]
+    assert collector.capture_ids == {streamer.store.capture_id}  # one capture, one id on every message
     assert stats.published_total == len(plan) and stats.dropped_total == 0 and stats.end_published
     for name, qos in collector.qos.items():
         expected = ((str(zenoh.CongestionControl.DROP), str(zenoh.Priority.DATA_LOW)) if topic_by_name(name).droppable
@@ -190,7 +193,7 @@ def test_backfill_returns_exactly_the_stored_messages_while_recording_and_after(
     after, _ = query_backfill(session, BackfillRequest(first_seq=0, last_seq=len(written) - 1))
     assert after == file_messages(recorder.capture_dir) == written
     end = list(session.get(end_of_capture_key(ROBOT), timeout=5.0))
-    assert [CaptureEnd.from_bytes(r.ok.payload.to_bytes()) for r in end] == [CaptureEnd(len(written))]
+    assert [CaptureEnd.from_bytes(r.ok.payload.to_bytes()) for r in end] == [CaptureEnd(len(written), streamer.store.capture_id)]
     assert streamer.finish().backfill.queries == 6
 
 

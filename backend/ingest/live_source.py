@@ -129,6 +129,10 @@ class LiveSourceStats:
     """Error replies to backfill queries."""
     bad_samples: int = 0
     """Samples that could not be read (bad key, missing or malformed attachment)."""
+    capture_id: int | None = None
+    """The capture being followed: the id its first message or end carried."""
+    other_capture: int = 0
+    """Messages and ends of another capture of the robot (a restarted agent), ignored."""
     last_error: str = ""
     """The latest such problem, for the log."""
     lost: list[LostRange] = field(default_factory=list)
@@ -175,6 +179,7 @@ class ZenohLiveSource(MessageSource):
         self._buffer: dict[int, RawMessage] = {}
         self._buffer_bytes = 0
         self._next_seq: int | None = 0 if config.from_start else None
+        self._capture_id: int | None = None
         self._highest = -1  # highest sequence number known to exist
         self._gaps: list[_Gap] = []
         self._last_sample = 0.0
@@ -285,7 +290,24 @@ class ZenohLiveSource(MessageSource):
                 self._stats.last_error = str(error)
             log.warning("ignored a sample from %s: %s", self.config.robot, error)
             return None
+        if not self._same_capture(attachment.capture_id):
+            return None
         return RawMessage(attachment.seq, topic, attachment.log_time_ns, sample.payload.to_bytes())
+
+    def _same_capture(self, capture_id: int) -> bool:
+        """Follow the first capture seen; a restarted agent's new capture (its sequence numbers
+        start again at 0) must never be mixed into it."""
+        with self._cond:
+            if self._capture_id is None:
+                self._capture_id = self._stats.capture_id = capture_id
+            if capture_id == self._capture_id:
+                return True
+            self._stats.other_capture += 1
+            first = self._stats.other_capture == 1
+        if first:
+            log.error("robot %s started another capture (id %016x) while capture %016x was followed; its messages "
+                      "are ignored: follow it with a new `rag3dsg live` run", self.config.robot, capture_id, self._capture_id)
+        return False
 
     def _accept(self, message: RawMessage, live: bool) -> None:
         seq, stats, now = message.seq, self._stats, time.monotonic()
@@ -358,6 +380,8 @@ class ZenohLiveSource(MessageSource):
                 self._stats.last_error = f"end of capture: {error}"
 
     def _set_end(self, end: CaptureEnd) -> None:
+        if not self._same_capture(end.capture_id):
+            return
         with self._cond:
             if self._stats.end_message_count is not None:
                 return

@@ -39,7 +39,7 @@ from mcap.records import DataEnd, Message
 from mcap.stream_reader import StreamReader
 
 from edge_agent.sinks.mcap_recorder import RecorderListener
-from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key
+from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, new_capture_id
 from shared.topics import Topic, zenoh_key
 
 log = logging.getLogger(__name__)
@@ -98,9 +98,11 @@ class _Segment:
 class BackfillStore(RecorderListener):
     """Where each recorded message can be found again; see the module docstring. Thread-safe."""
 
-    def __init__(self, config: BackfillConfig | None = None) -> None:
+    def __init__(self, config: BackfillConfig | None = None, capture_id: Optional[int] = None) -> None:
         self.config = config or BackfillConfig()
         self.config.validate()
+        self.capture_id = new_capture_id() if capture_id is None else int(capture_id)
+        """This capture's id, carried by every streamed and backfilled message and by its end."""
         self._lock = threading.Lock()
         self._topics: list[Topic] = []
         self._codes: dict[str, int] = {}
@@ -166,7 +168,7 @@ class BackfillStore(RecorderListener):
     def capture_end(self) -> Optional[CaptureEnd]:
         """The capture's end once the recording closed, else None."""
         with self._lock:
-            return None if self._closed_count is None else CaptureEnd(self._closed_count)
+            return None if self._closed_count is None else CaptureEnd(self._closed_count, self.capture_id)
 
     def memory_usage(self) -> tuple[int, int]:
         """(messages, CDR bytes) held in memory now."""
@@ -325,5 +327,5 @@ class BackfillServer:
         self.stats.queries += 1
         for message in self.store.messages(request):
             query.reply(zenoh_key(self.robot, message.topic), message.cdr,
-                        attachment=StreamAttachment(message.seq, message.log_time_ns).to_bytes())
+                        attachment=StreamAttachment(message.seq, message.log_time_ns, self.store.capture_id).to_bytes())
             self.stats.messages += 1

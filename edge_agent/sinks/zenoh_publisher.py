@@ -245,7 +245,7 @@ class EdgeStreamer(RecorderListener):
     def on_closed(self, message_count: int) -> None:
         self.store.on_closed(message_count)
         with self._cond:
-            self._end = CaptureEnd(message_count)
+            self._end = CaptureEnd(message_count, self.store.capture_id)
             self._closed_at = time.monotonic()
             self._cond.notify_all()
 
@@ -325,7 +325,7 @@ class EdgeStreamer(RecorderListener):
         try:
             if publisher is None:
                 raise ConnectionError("no Zenoh session")
-            publisher.put(item.cdr, attachment=StreamAttachment(item.seq, item.log_time_ns).to_bytes())  # type: ignore[attr-defined]
+            publisher.put(item.cdr, attachment=StreamAttachment(item.seq, item.log_time_ns, self.store.capture_id).to_bytes())  # type: ignore[attr-defined]
         except Exception as error:
             with self._cond:
                 self._dropped[item.topic.name] = self._dropped.get(item.topic.name, 0) + 1

@@ -113,13 +113,24 @@ def test_the_stream_carries_the_files_bytes_and_order_with_image_qos_below_the_r
     plan = planned_messages(CapturePlan(seconds=1.0))
     record(recorder, plan)
     recorder.close()
-    stats = streamer.finish()
-    assert wait_until(lambda: len(collector) == len(plan) and ends)
+    wait_until(lambda: len(collector) == len(plan) and ends, timeout_s=15.0)
     end_subscriber.undeclare()
 
     on_disk = file_messages(recorder.capture_dir)
     assert len(list(recorder.capture_dir.glob("*.mcap"))) >= 2  # the seq runs on across split files
-    assert sorted(collector.samples) == on_disk == written_list(plan)
+    assert on_disk == written_list(plan)
+    live = sorted(collector.samples)
+    assert all(on_disk[sample[0]] == sample for sample in live)  # what arrived is the file's, byte for byte
+    # Images go out with congestion control DROP: on a loaded machine Zenoh may drop some on the
+    # way (backfill has them). Reliable topics must all arrive, and the union must be the file.
+    arrived = {sample[0] for sample in live}
+    assert all(m[0] in arrived for m in on_disk if not topic_by_name(m[1]).droppable)
+    missing = [m[0] for m in on_disk if m[0] not in arrived]
+    if missing:
+        refilled, errors = query_backfill(session, BackfillRequest(first_seq=min(missing), last_seq=max(missing)))
+        assert not errors and {m[0]: m for m in refilled}.keys() >= set(missing)
+        assert all(on_disk[m[0]] == m for m in refilled)
+    stats = streamer.finish()  # stops serving backfill
     assert ends == [CaptureEnd(len(plan), streamer.store.capture_id)]
     assert collector.capture_ids == {streamer.store.capture_id}  # one capture, one id on every message
     assert stats.published_total == len(plan) and stats.dropped_total == 0 and stats.end_published

@@ -21,7 +21,7 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -46,6 +46,9 @@ from shared.sim.world import World
 @dataclass
 class MapConfig:
     """`rag3dsg map`: one capture to a fused object list."""
+
+    saved_as: ClassVar[str] = "map_config.yaml"
+    """File name of the resolved config in the run directory."""
 
     capture: Path = Path("captures/capture")
     """The capture directory (or .mcap file) to map."""
@@ -117,7 +120,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    save_config(config, out / ("build_config.yaml" if viz is not None else "map_config.yaml"))
+    save_config(config, out / config.saved_as)
     world = load_world_beside(config.capture)
 
     # ingest
@@ -188,6 +191,8 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
 @dataclass
 class BuildConfig(MapConfig):
     """`rag3dsg build`: one capture to a scene graph (mapping, semantics, edges)."""
+
+    saved_as: ClassVar[str] = "build_config.yaml"
 
     out: Path = Path("runs/build")
     """Run directory for graph.json, metrics.json, the objects, the Rerun recording and the resolved config."""

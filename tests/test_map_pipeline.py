@@ -131,6 +131,7 @@ def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_
         assert first_requests > 0 and any(r.images() for r in server.requests)
         assert rag3dsg(["build", *args, "--out", str(tmp_path / "second")]) == 0
         assert len(server.requests) == first_requests  # the re-run cost nothing
+    assert (tmp_path / "first" / "build_config.yaml").exists()  # named for the command, with or without Rerun
     graph = json.loads((tmp_path / "first" / "graph.json").read_text())
     assert graph["nodes"] and all(n["caption"] for n in graph["nodes"])
     assert graph["provenance"]["providers"]["captioner"] == "openai:llava-test"

@@ -21,7 +21,7 @@ random half instead of the most reliable half).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Literal, Optional, Sequence
 
 import numpy as np
@@ -73,7 +73,7 @@ class SemanticsConfig:
 
     def rag_config(self) -> RagConfig:
         """The RAG settings this mode implies."""
-        rag = RagConfig(**{**self.rag.__dict__})
+        rag = replace(self.rag)
         if self.mode == "random_rag":
             rag.retrieval = "random"
         if self.mode == "no_uncertainty":

@@ -137,7 +137,9 @@ def test_sigkill_then_recover_keeps_the_capture(exact_sim, tmp_path):
     process = _agent(["run", "--sim.replay", str(exact_sim), "--sim.realtime", "--out", str(tmp_path),
                       "--recorder.capture-name", "cap", "--recorder.chunk-size-bytes", "1000000", "--health.no-console"])
     chunk = 1_000_000
-    _wait_for_messages(tmp_path / "cap", min_bytes=8 * chunk)
+    # 12 chunks: about 0.4 s of capture, so the kept IMU count clears the bound below with margin
+    # (at 8 chunks a loaded machine left 49 IMU messages against > 50).
+    _wait_for_messages(tmp_path / "cap", min_bytes=12 * chunk)
     os.kill(process.pid, signal.SIGKILL)
     process.communicate(timeout=30)
     crashed = tmp_path / "cap" / "cap_0.mcap"

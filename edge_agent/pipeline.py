@@ -175,6 +175,11 @@ class EdgePipeline:
         waiting.sort(key=lambda item: (item[0], item[1]))
         for _, _, name, sample in waiting:
             handlers[name](sample)
+            if self.virtual_time:
+                # Decide after every sample, as a live agent keeping up would: deciding once per
+                # batch let the batch size (the machine's load) choose between interpolation
+                # and IMU propagation, so two replays of one run gave different captures.
+                self._resolve_poses(self.poser.ready(self._now_ns()))
         for name in self.counters:
             self.counters[name].dropped = self.queues[name].stats().dropped
 

@@ -168,3 +168,45 @@ def test_info_reports_a_capture(exact_sim, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "/imu/data" in out and "pose coverage" in out
     assert edge_agent(["info", str(tmp_path / "missing")]) == 2
+
+
+def _pose_record(capture_dir: Path) -> tuple[list[str], list[tuple[float, ...]]]:
+    """Each frame's pose method (from /camera/pose_status) and each recorded pose, stamps relative to the first."""
+    capture = read_capture(capture_dir)
+    statuses = [m.status[0].message for m in capture["/camera/pose_status"]]
+    stamps = [messages.stamp_ns(m) for m in capture["/camera/pose"]]
+    poses = [(s - stamps[0], *messages.pose_from_msg(m).translation) for s, m in zip(stamps, capture["/camera/pose"])]
+    return statuses, poses
+
+
+def test_a_replay_gives_the_same_poses_however_far_the_worker_lags(tmp_path, monkeypatch):
+    """Odometry that arrives after the frame's max_wait_s (0.6 s LIO latency against 0.5 s) makes
+    the decision depend on when the worker looks. A replay must not depend on the machine's load:
+    a worker that drains its queues in large batches records the same capture as a prompt one."""
+    from edge_agent.pipeline import EdgePipeline
+
+    sim = tmp_path / "sim"
+    late_lio = SimLioConfig(clock=ClockConfig.synchronised(latency_s=0.6))
+    run_sim(SimConfig(scene="office", seed=3, seconds=4.0, out=sim, lio=late_lio))
+
+    def capture(name: str):
+        config = AgentConfig()
+        config.sim.replay = sim
+        config.lio_time_base = "host"
+        config.recorder.output_dir = tmp_path
+        config.recorder.capture_name = name
+        config.health.console = False
+        return run_agent(config)
+
+    prompt = capture("prompt")
+    drain = EdgePipeline._process_queues
+
+    def lagging(self):  # a loaded machine: the worker comes back to its queues late
+        time.sleep(0.15)
+        drain(self)
+
+    monkeypatch.setattr(EdgePipeline, "_process_queues", lagging)
+    lagged = capture("lagged")
+    assert prompt.poses["imu_propagated"] > 0, prompt.poses  # the late odometry does matter here
+    assert lagged.poses == prompt.poses
+    assert _pose_record(lagged.capture_dir) == _pose_record(prompt.capture_dir)

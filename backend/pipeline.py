@@ -225,7 +225,10 @@ def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | 
         from backend.semantics.world_labels import WorldLabeler
 
         labeler = WorldLabeler(world)
-        point_labels = lambda obj: labeler.label(obj.points)  # noqa: E731
+
+        def point_labels(obj: MapObject) -> np.ndarray:
+            observed_as = max(obj.gt_votes.items(), key=lambda item: (item[1], -item[0]))[0] if obj.gt_votes else None
+            return labeler.label_object(obj.points, observed_as)
     t0 = time.perf_counter()
     semantics = describe_objects(objects, providers, config.semantics, text_encoder, point_labels, progress)
     t1 = time.perf_counter()

@@ -286,3 +286,23 @@ def test_label_points_rejects_bad_input():
         labeler.label(np.array([[0.0, np.nan, 0.0]]))
     with pytest.raises(ValueError, match="max_distance_m"):
         labeler.label(np.zeros((1, 3)), max_distance_m=0.0)
+
+
+def test_a_drifted_copy_of_an_object_is_labelled_as_that_object():
+    """Map points sit where the drifting odometry put them: the vase's side seen 12 cm off along y
+    (toward the desk) lies on no surface or on the desk; aligned to the vase first, it is the vase."""
+    labeler = WorldLabeler(_world())
+    angle = np.linspace(0, 2 * np.pi, 96, endpoint=False)
+    heights = np.linspace(0.05, 0.35, 8)
+    side = np.array([[0.1 * np.cos(a), -0.6 + 0.1 * np.sin(a), z] for a in angle for z in heights]
+                    + [[r * np.cos(a), -0.6 + r * np.sin(a), 0.4] for a in angle for r in (0.03, 0.06)])  # and its top
+    drift = np.array([0.03, 0.12, -0.02])
+    drifted = side + drift
+    assert np.mean(labeler.label(drifted) == VASE) < 0.5  # labelled where they lie: mostly not the vase
+    np.testing.assert_allclose(labeler.drift_offset(drifted, VASE), -drift, atol=0.01)
+    assert np.mean(labeler.label_object(drifted, VASE) == VASE) > 0.95
+    # Without a ground-truth instance the points are labelled where they lie; the offset is bounded.
+    np.testing.assert_array_equal(labeler.label_object(drifted, None), labeler.label(drifted))
+    assert np.linalg.norm(labeler.drift_offset(side + [0.0, 0.0, 2.0], VASE, max_drift_m=0.3)) <= 0.3 + 1e-9
+    with pytest.raises(ValueError, match="not an object"):
+        labeler.drift_offset(side, 999)

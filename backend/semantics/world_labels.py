@@ -9,6 +9,16 @@ object's parts (built by the synthetic renderer's own mesh builder, so labels an
 instance images come from the same surfaces), including the room's floor, walls and ceiling,
 which are structural objects of the world with ids of their own. A point farther than
 `max_distance_m` from every surface (a flying pixel, a depth outlier) gets 0, "nothing".
+
+Map points are in the map frame, which drifts from the world's with the odometry (the
+simulated LIO drifts about 1 cm per sqrt(metre): a copy of an object fused late in a lap can
+sit 10-15 cm from where the world has it). Labelled where they lie, such a copy's points
+would take the neighbouring surface's id or none, and its re-shot would "show" something it
+does not. `label_object` therefore first finds the object's drift offset, a translation-only
+ICP of its points against the surfaces of the world object it was mostly observed as (its
+ground-truth votes; bounded by `max_drift_m`), and labels the shifted points against every
+surface: an impure object's swallowed neighbour drifted with it and is still labelled as
+that neighbour.
 """
 
 from __future__ import annotations
@@ -21,6 +31,12 @@ from shared.sim.world import World
 DEFAULT_MAX_DISTANCE_M = 0.05
 """Default largest point-to-surface distance, metres, for a point to take that surface's id: a few
 times the D435's depth error at room distances, well under the gap between separate objects."""
+DEFAULT_MAX_DRIFT_M = 0.3
+"""Largest drift offset `label_object` accepts, metres: about three times the simulated LIO's
+drift after one lap (one sigma about 6 cm over 35 m)."""
+_ICP_POINTS = 1500
+_ICP_ITERATIONS = 12
+_ICP_TOLERANCE_M = 5e-4
 
 
 def _import_open3d():
@@ -43,6 +59,9 @@ class WorldLabeler:
         # The renderer's mesh settings (cylinder and sphere resolution), so labels match the
         # surfaces seen in the rendered instance images.
         config = render_config if render_config is not None else RenderConfig()
+        self._render_config = config
+        self._objects = {obj.id: obj for obj in world.objects}
+        self._instance_scenes: dict = {}
         self._scene = o3d.t.geometry.RaycastingScene()
         instance_of_geometry: dict[int, int] = {}
         for obj in world.objects:
@@ -75,6 +94,57 @@ class WorldLabeler:
         ids, distance = self.nearest(points)
         ids[distance > max_distance_m] = 0
         return ids
+
+
+    def _instance_scene(self, instance: int):
+        scene = self._instance_scenes.get(instance)
+        if scene is None:
+            obj = self._objects.get(instance)
+            if obj is None:
+                raise ValueError(f"instance {instance} is not an object of the {self.world.scene} world")
+            scene = self._o3d.t.geometry.RaycastingScene()
+            for part in obj.parts:
+                vertices, triangles = _part_mesh(self._o3d, part, self._render_config, obj.id)
+                scene.add_triangles(self._o3d.core.Tensor(vertices), self._o3d.core.Tensor(triangles))
+            self._instance_scenes[instance] = scene
+        return scene
+
+    def drift_offset(self, points: np.ndarray, instance: int, max_drift_m: float = DEFAULT_MAX_DRIFT_M) -> np.ndarray:
+        """The translation (3,) that best lays `points` onto the surfaces of world object
+        `instance` (the object they were mostly observed as): point-to-point ICP, translation only,
+        from zero. Aligning to that object alone keeps a large neighbour (the table under a bowl)
+        from pulling the points onto itself. Each step is the mean residual of the points within
+        2.5 x the median residual (a swallowed neighbour's points do not pull); the offset is at
+        most `max_drift_m` metres long (clipped)."""
+        points = _checked_points(points)
+        offset = np.zeros(3)
+        if len(points) == 0:
+            return offset
+        scene = self._instance_scene(int(instance))
+        sample = points[:: max(1, len(points) // _ICP_POINTS)]
+        for _ in range(_ICP_ITERATIONS):
+            shifted = sample + offset
+            result = scene.compute_closest_points(self._o3d.core.Tensor(shifted.astype(np.float32)))
+            residual = result["points"].numpy().astype(np.float64) - shifted
+            distance = np.linalg.norm(residual, axis=1)
+            near = distance <= max(2.5 * float(np.median(distance)), 1e-3)
+            step = residual[near].mean(axis=0)
+            offset = offset + step
+            length = float(np.linalg.norm(offset))
+            if length > max_drift_m:
+                offset *= max_drift_m / length
+            if np.linalg.norm(step) < _ICP_TOLERANCE_M:
+                break
+        return offset
+
+    def label_object(self, points: np.ndarray, instance: int | None, max_distance_m: float = DEFAULT_MAX_DISTANCE_M,
+                     max_drift_m: float = DEFAULT_MAX_DRIFT_M) -> np.ndarray:
+        """`label` of one fused object's points after removing its drift offset against world
+        object `instance` (module docs); None or 0 (no ground truth): labelled where they lie."""
+        points = _checked_points(points)
+        if instance:
+            points = points + self.drift_offset(points, instance, max_drift_m)
+        return self.label(points, max_distance_m)
 
 
 def label_points(points: np.ndarray, world: World, max_distance_m: float = DEFAULT_MAX_DISTANCE_M) -> np.ndarray:

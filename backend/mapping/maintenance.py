@@ -20,8 +20,11 @@
   extraction splits off (an office chair's base, when DBSCAN keeps the base rather than the seat
   as the largest cluster) had 3.
 
+- drift copies: at the end, merge the copies odometry drift makes of an object seen again on a
+  later pass (backend/mapping/drift_copies.py).
+
 `MapMaintainer.after_frame` runs denoise and merge every `interval_frames` frames;
-`MapMaintainer.finish` runs all three once the capture has ended.
+`MapMaintainer.finish` runs denoise, merge, the drift-copy merge and drop once the capture has ended.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from typing import Literal
 
 import numpy as np
 
+from backend.mapping.drift_copies import DriftMergeConfig, merge_drift_copies
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.local_objects import largest_cluster_mask
 
@@ -71,6 +75,8 @@ class MaintenanceConfig:
     """At the end, drop objects observed fewer times than this (0 or 1 keeps all, whatever min_observed_s)."""
     min_observed_s: float = 1.0
     """... or fewer times than this many seconds of processed frames, when the frame rate is known (0 disables)."""
+    drift: DriftMergeConfig = field(default_factory=DriftMergeConfig)
+    """At the end, merging the copies odometry drift makes of an object seen again on a later pass."""
 
     def __post_init__(self) -> None:
         if self.interval_frames < 0:
@@ -89,6 +95,8 @@ class MaintenanceReport:
     """Objects that lost points."""
     merged: list[tuple[int, int]] = field(default_factory=list)
     """(kept id, absorbed id) pairs."""
+    drift_merged: list[tuple[int, int]] = field(default_factory=list)
+    """(kept earlier copy, absorbed later copy) pairs of the drift-copy merge."""
     dropped: list[int] = field(default_factory=list)
     """Objects removed for too few observations."""
 
@@ -191,6 +199,8 @@ class MapMaintainer:
             report.denoised = denoise_objects(object_map, self.config)
         if self.config.merge:
             report.merged = merge_overlapping_objects(object_map, self.config)
+        if drop:
+            report.drift_merged = merge_drift_copies(object_map, self.config.drift)
         threshold = self.min_observations(frames_per_s)
         if drop and threshold > 1:
             report.dropped = drop_rarely_seen(object_map, threshold)

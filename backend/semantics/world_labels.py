@@ -35,7 +35,7 @@ DEFAULT_MAX_DRIFT_M = 0.3
 """Largest drift offset `label_object` accepts, metres: about three times the simulated LIO's
 drift after one lap (one sigma about 6 cm over 35 m)."""
 _ICP_POINTS = 1500
-_ICP_ITERATIONS = 12
+_ICP_ITERATIONS = 30
 _ICP_TOLERANCE_M = 5e-4
 
 
@@ -114,8 +114,7 @@ class WorldLabeler:
         `instance` (the object they were mostly observed as): point-to-point ICP, translation only,
         from zero. Aligning to that object alone keeps a large neighbour (the table under a bowl)
         from pulling the points onto itself. Each step is the mean residual of the points within
-        2.5 x the median residual (a swallowed neighbour's points do not pull); the offset is at
-        most `max_drift_m` metres long (clipped)."""
+        `max_drift_m` of the object; the offset is at most `max_drift_m` metres long (clipped)."""
         points = _checked_points(points)
         offset = np.zeros(3)
         if len(points) == 0:
@@ -126,8 +125,9 @@ class WorldLabeler:
             shifted = sample + offset
             result = scene.compute_closest_points(self._o3d.core.Tensor(shifted.astype(np.float32)))
             residual = result["points"].numpy().astype(np.float64) - shifted
-            distance = np.linalg.norm(residual, axis=1)
-            near = distance <= max(2.5 * float(np.median(distance)), 1e-3)
+            near = np.linalg.norm(residual, axis=1) <= max_drift_m
+            if not near.any():
+                break
             step = residual[near].mean(axis=0)
             offset = offset + step
             length = float(np.linalg.norm(offset))

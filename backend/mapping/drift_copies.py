@@ -25,12 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.mapping.alignment import translation_icp
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.overlap import nn_ratio
-
-_ICP_ITERATIONS = 40
-_ICP_TOLERANCE_M = 2e-4
-_ICP_POINTS = 3000
 
 
 @dataclass
@@ -60,27 +57,9 @@ class DriftMergeConfig:
 
 
 def translation_offset(moving: np.ndarray, fixed_tree: cKDTree, fixed: np.ndarray, max_offset_m: float) -> np.ndarray:
-    """Translation (3,) laying `moving` onto `fixed`: point-to-point ICP, translation only, from
-    zero; each step the mean residual of the points whose nearest neighbour is within
-    `max_offset_m` (a trimmed mean around the median would drop exactly the faces that carry the
-    offset: along a box's length only its end faces do); the offset at most `max_offset_m` long
-    (clipped)."""
-    offset = np.zeros(3)
-    sample = moving[:: max(1, len(moving) // _ICP_POINTS)]
-    for _ in range(_ICP_ITERATIONS):
-        shifted = sample + offset
-        distance, index = fixed_tree.query(shifted, k=1, distance_upper_bound=max_offset_m)
-        near = np.isfinite(distance)
-        if not near.any():
-            break
-        step = (fixed[index[near]] - shifted[near]).mean(axis=0)
-        offset = offset + step
-        length = float(np.linalg.norm(offset))
-        if length > max_offset_m:
-            offset *= max_offset_m / length
-        if np.linalg.norm(step) < _ICP_TOLERANCE_M:
-            break
-    return offset
+    """Translation (3,) laying `moving` onto the cloud `fixed` (whose KD-tree is `fixed_tree`),
+    at most `max_offset_m` long: `translation_icp` with nearest neighbours as correspondences."""
+    return translation_icp(moving, lambda query: fixed[fixed_tree.query(query, k=1)[1]], max_offset_m)
 
 
 def merge_drift_copies(object_map: ObjectMap, config: DriftMergeConfig) -> list[tuple[int, int]]:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from backend.mapping.alignment import translation_icp
 from shared.sim.render import RenderConfig, _part_mesh
 from shared.sim.world import World
 
@@ -116,26 +117,14 @@ class WorldLabeler:
         from pulling the points onto itself. Each step is the mean residual of the points within
         `max_drift_m` of the object; the offset is at most `max_drift_m` metres long (clipped)."""
         points = _checked_points(points)
-        offset = np.zeros(3)
-        if len(points) == 0:
-            return offset
         scene = self._instance_scene(int(instance))
-        sample = points[:: max(1, len(points) // _ICP_POINTS)]
-        for _ in range(_ICP_ITERATIONS):
-            shifted = sample + offset
-            result = scene.compute_closest_points(self._o3d.core.Tensor(shifted.astype(np.float32)))
-            residual = result["points"].numpy().astype(np.float64) - shifted
-            near = np.linalg.norm(residual, axis=1) <= max_drift_m
-            if not near.any():
-                break
-            step = residual[near].mean(axis=0)
-            offset = offset + step
-            length = float(np.linalg.norm(offset))
-            if length > max_drift_m:
-                offset *= max_drift_m / length
-            if np.linalg.norm(step) < _ICP_TOLERANCE_M:
-                break
-        return offset
+
+        def closest_points(query: np.ndarray) -> np.ndarray:
+            result = scene.compute_closest_points(self._o3d.core.Tensor(query.astype(np.float32)))
+            return result["points"].numpy().astype(np.float64)
+
+        return translation_icp(points, closest_points, max_drift_m, max_points=_ICP_POINTS,
+                               iterations=_ICP_ITERATIONS, tolerance_m=_ICP_TOLERANCE_M)
 
     def label_object(self, points: np.ndarray, instance: int | None, max_distance_m: float = DEFAULT_MAX_DISTANCE_M,
                      max_drift_m: float = DEFAULT_MAX_DRIFT_M) -> np.ndarray:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from backend.mapping.alignment import translation_icp
-from shared.sim.render import RenderConfig, _part_mesh
+from shared.sim.render import RenderConfig, part_mesh
 from shared.sim.world import World
 
 DEFAULT_MAX_DISTANCE_M = 0.05
@@ -67,7 +67,7 @@ class WorldLabeler:
         instance_of_geometry: dict[int, int] = {}
         for obj in world.objects:
             for part in obj.parts:
-                vertices, triangles = _part_mesh(o3d, part, config, obj.id)
+                vertices, triangles = part_mesh(o3d, part, config, obj.id)
                 geometry_id = self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
                 instance_of_geometry[int(geometry_id)] = obj.id
         if not instance_of_geometry:
@@ -105,7 +105,7 @@ class WorldLabeler:
                 raise ValueError(f"instance {instance} is not an object of the {self.world.scene} world")
             scene = self._o3d.t.geometry.RaycastingScene()
             for part in obj.parts:
-                vertices, triangles = _part_mesh(self._o3d, part, self._render_config, obj.id)
+                vertices, triangles = part_mesh(self._o3d, part, self._render_config, obj.id)
                 scene.add_triangles(self._o3d.core.Tensor(vertices), self._o3d.core.Tensor(triangles))
             self._instance_scenes[instance] = scene
         return scene

@@ -119,8 +119,9 @@ def _import_open3d():
     return open3d
 
 
-def _part_mesh(o3d, part, config: RenderConfig, object_id: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (map frame) and triangles of one part."""
+def part_mesh(o3d, part, config: RenderConfig, object_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (map frame) and triangles of one part, meshed as the renderer draws it (the
+    simulation also labels map points against these surfaces: backend/semantics/world_labels.py)."""
     where = f"object {object_id}: {part.kind} part"
     center = np.asarray(part.center, dtype=float)
     if center.shape != (3,):
@@ -189,7 +190,7 @@ class Renderer:
                 if np.asarray(rgb).shape != (3,):
                     raise ValueError(f"object {obj.id}: appearance.{name} must be RGB, got {rgb!r}")
             for part in obj.parts:
-                vertices, triangles = _part_mesh(o3d, part, cfg, obj.id)
+                vertices, triangles = part_mesh(o3d, part, cfg, obj.id)
                 geometry_id = self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
                 kind = {"box": _KIND_BOX, "cylinder": _KIND_CYLINDER, "sphere": _KIND_SPHERE}[part.kind]
                 geometry_rows[geometry_id] = (obj, kind, part.center, len(triangles))

@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from backend.mapping.alignment import translation_icp
 from backend.mapping.fusion import ObjectMap
-from backend.mapping.overlap import nn_ratio
+from backend.mapping.overlap import disjoint_best_first, nn_ratio
 
 
 @dataclass
@@ -74,12 +74,12 @@ def merge_drift_copies(object_map: ObjectMap, config: DriftMergeConfig) -> list[
             continue  # fused from overlapping stretches of frames: two objects, not two passes
         if float(first.embedding @ later.embedding) <= config.min_cosine:
             continue
-        extent_first = np.ptp(first.points, axis=0)
-        extent_later = np.ptp(later.points, axis=0)
+        box_first, box_later = object_map.geometry(first.id), object_map.geometry(later.id)
+        extent_first, extent_later = box_first.hi - box_first.lo, box_later.hi - box_later.lo
         ratio = np.minimum(extent_first, extent_later) / np.maximum(np.maximum(extent_first, extent_later), 1e-9)
         if np.any(ratio < config.min_extent_ratio):
             continue
-        tree = cKDTree(first.points)
+        tree = box_first.kdtree()
         offset = translation_offset(later.points, tree, first.points, config.max_offset_m)
         shifted = later.points + offset
         radius = max(config.radius_m, object_map.nn_radius(first.id, later.id))
@@ -87,13 +87,9 @@ def merge_drift_copies(object_map: ObjectMap, config: DriftMergeConfig) -> list[
         if overlap > config.min_overlap_ratio:
             scored.append((overlap, first.id, later.id, offset))
     merged: list[tuple[int, int]] = []
-    touched: set[int] = set()
-    for _, keep, gone, offset in sorted(scored, key=lambda s: (-s[0], s[1], s[2])):
-        if keep in touched or gone in touched:
-            continue
+    for _, keep, gone, offset in disjoint_best_first(scored):
         absorbed = object_map.get(gone)
         object_map.replace_points(gone, absorbed.points + offset, absorbed.colors)
         object_map.merge_objects(keep, gone)
         merged.append((keep, gone))
-        touched.update((keep, gone))
     return merged

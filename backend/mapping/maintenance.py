@@ -37,6 +37,7 @@ import numpy as np
 from backend.mapping.drift_copies import DriftMergeConfig, merge_drift_copies
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.local_objects import largest_cluster_mask
+from backend.mapping.overlap import disjoint_best_first
 
 
 @dataclass
@@ -143,17 +144,13 @@ def merge_overlapping_objects(object_map: ObjectMap, config: MaintenanceConfig) 
                 scored.append((overlap, a, b))
         if not scored:
             break
-        touched: set[int] = set()
-        for _, a, b in sorted(scored, key=lambda s: (-s[0], s[1], s[2])):
-            if a in touched or b in touched:
-                continue
+        for _, a, b in disjoint_best_first(scored):
             obj_a, obj_b = object_map.get(a), object_map.get(b)
             rank_a = (obj_a.n_observations, len(obj_a.points), -a)
             rank_b = (obj_b.n_observations, len(obj_b.points), -b)
             keep, gone = (a, b) if rank_a >= rank_b else (b, a)
             object_map.merge_objects(keep, gone)
             merges.append((keep, gone))
-            touched.update((a, b))
     return merges
 
 

@@ -52,6 +52,18 @@ class ObjectGeometry:
         return self.tree
 
 
+def disjoint_best_first(scored: list[tuple]) -> list[tuple]:
+    """Merge candidates `(score, id_a, id_b, ...)` by descending score (ties by the ids), leaving
+    out any that shares an object with one taken before it: each object merges once per pass."""
+    taken, touched = [], set()
+    for item in sorted(scored, key=lambda s: (-s[0], s[1], s[2])):
+        if item[1] in touched or item[2] in touched:
+            continue
+        taken.append(item)
+        touched.update(item[1:3])
+    return taken
+
+
 def ratio_to(points: np.ndarray, target: ObjectGeometry, radius: float) -> float:
     """nn_ratio of `points` against a cached object; only points inside its box grown by
     `radius` can have a neighbour that close, so only those are queried (same result)."""

@@ -64,12 +64,7 @@ class WorldLabeler:
         self._objects = {obj.id: obj for obj in world.objects}
         self._instance_scenes: dict = {}
         self._scene = o3d.t.geometry.RaycastingScene()
-        instance_of_geometry: dict[int, int] = {}
-        for obj in world.objects:
-            for part in obj.parts:
-                vertices, triangles = part_mesh(o3d, part, config, obj.id)
-                geometry_id = self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
-                instance_of_geometry[int(geometry_id)] = obj.id
+        instance_of_geometry = {geometry_id: obj.id for obj in world.objects for geometry_id in self._add_parts(self._scene, obj)}
         if not instance_of_geometry:
             raise ValueError(f"the {world.scene} world has no object parts to label points with")
         self._instance_of_geometry = np.zeros(max(instance_of_geometry) + 1, dtype=np.int64)
@@ -96,17 +91,24 @@ class WorldLabeler:
         ids[distance > max_distance_m] = 0
         return ids
 
+    def _add_parts(self, scene, obj) -> list[int]:
+        """Mesh `obj`'s parts into `scene`; returns their geometry ids."""
+        tensor = self._o3d.core.Tensor
+        ids = []
+        for part in obj.parts:
+            vertices, triangles = part_mesh(self._o3d, part, self._render_config, obj.id)
+            ids.append(int(scene.add_triangles(tensor(vertices), tensor(triangles))))
+        return ids
 
     def _instance_scene(self, instance: int):
+        """A scene holding one world object's surfaces (built on first use, then kept)."""
         scene = self._instance_scenes.get(instance)
         if scene is None:
             obj = self._objects.get(instance)
             if obj is None:
                 raise ValueError(f"instance {instance} is not an object of the {self.world.scene} world")
             scene = self._o3d.t.geometry.RaycastingScene()
-            for part in obj.parts:
-                vertices, triangles = part_mesh(self._o3d, part, self._render_config, obj.id)
-                scene.add_triangles(self._o3d.core.Tensor(vertices), self._o3d.core.Tensor(triangles))
+            self._add_parts(scene, obj)
             self._instance_scenes[instance] = scene
         return scene
 

@@ -213,22 +213,33 @@ class BuildResult:
     out: Path
 
 
+def simulated_point_labels(world: World) -> Callable[[MapObject], np.ndarray]:
+    """Simulation only: each fused object's points -> ground-truth instance ids, for the
+    simulated VLM's reading of re-shots (backend/semantics/world_labels.py)."""
+    from backend.semantics.world_labels import WorldLabeler
+
+    labeler = WorldLabeler(world)
+
+    def point_labels(obj: MapObject) -> np.ndarray:
+        observed_as = max(obj.gt_votes.items(), key=lambda item: (item[1], -item[0]))[0] if obj.gt_votes else None
+        return labeler.label_object(obj.points, observed_as)
+
+    return point_labels
+
+
 def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | None,
-                  progress: Callable[[int, int], None] | None = None):
-    """Semantics and edges of fused objects: (semantics, edges, providers, seconds per stage)."""
+                  progress: Callable[[int, int], None] | None = None,
+                  point_labels: Callable[[MapObject], np.ndarray] | None = None):
+    """Semantics and edges of fused objects: (semantics, edges, providers, seconds per stage).
+    `point_labels`: with the simulated VLM, labels computed elsewhere (default: `simulated_point_labels`)."""
     from backend.perception.embedding import TextEncoder
 
     providers = make_providers(config.providers, world)
     text_encoder = TextEncoder(config.providers.text)
-    point_labels = None
-    if world is not None and config.providers.vlm == "simulated":
-        from backend.semantics.world_labels import WorldLabeler
-
-        labeler = WorldLabeler(world)
-
-        def point_labels(obj: MapObject) -> np.ndarray:
-            observed_as = max(obj.gt_votes.items(), key=lambda item: (item[1], -item[0]))[0] if obj.gt_votes else None
-            return labeler.label_object(obj.points, observed_as)
+    if world is None or config.providers.vlm != "simulated":
+        point_labels = None
+    elif point_labels is None:
+        point_labels = simulated_point_labels(world)
     t0 = time.perf_counter()
     semantics = describe_objects(objects, providers, config.semantics, text_encoder, point_labels, progress)
     t1 = time.perf_counter()

@@ -14,15 +14,22 @@ Two baselines answer two questions:
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Sequence
+
+import numpy as np
 
 from backend.eval.graph_metrics import GraphMetrics, evaluate_graph
 from backend.graph.build import assemble_graph
 from backend.graph.scene_graph import SceneGraph
 from backend.mapping.objects import MapObject
-from backend.pipeline import BuildConfig, build_map, run_semantics
+from backend.pipeline import (
+    BuildConfig,
+    build_map,
+    run_semantics,
+    simulated_point_labels,
+)
 from backend.semantics.stage import MODES
 from shared.sim.world import World
 
@@ -58,9 +65,19 @@ def score_semantics_modes(objects: Sequence[MapObject], world: World, config: Bu
     base = copy.deepcopy(config) if config is not None else BuildConfig()
     if config is None:
         base.providers.vlm = "simulated"
+    # The modes render the same re-shots of the same objects: label their points once.
+    labels: dict[int, np.ndarray] = {}
+    label_points = simulated_point_labels(world) if base.providers.vlm == "simulated" else None
+
+    def point_labels(obj: MapObject) -> np.ndarray:
+        if obj.id not in labels:
+            labels[obj.id] = label_points(obj)
+        return labels[obj.id]
+
     scores = {}
     for mode in modes:
         base.semantics.mode = mode
-        semantics, edges, _, _ = run_semantics(list(objects), base, world)
+        semantics, edges, _, _ = run_semantics(list(objects), base, world,
+                                               point_labels=point_labels if label_points else None)
         scores[mode] = evaluate_graph(assemble_graph(objects, semantics, edges, {}), objects, world)
     return scores

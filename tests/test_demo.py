@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
+from backend.demo import demo_build_config
 from backend.eval.baselines import conceptgraphs_style, score_semantics_modes
 from backend.export.objects import load_objects
-from backend.ingest.capture_reader import CaptureReaderConfig
-from backend.pipeline import BuildConfig, load_world_beside
+from backend.pipeline import load_world_beside
 
 pytestmark = pytest.mark.slow
 
@@ -107,10 +107,8 @@ def test_full_method_beats_a_conceptgraphs_style_passive_pipeline(demo, tmp_path
     same capture. Fewer duplicates and higher node precision for the full method."""
     out, _, _ = demo
     full = json.loads((out / "build" / "metrics.json").read_text())["graph"]
-    config = BuildConfig(ingest=CaptureReaderConfig(frame_stride=1))
+    config = demo_build_config()  # the build the demo ran, on the demo's capture
     config.capture = out / "capture"
-    config.perception.segmenter = config.perception.embedder = "simulated"
-    config.providers.vlm = "simulated"
     baseline = conceptgraphs_style(config, tmp_path / "cg")
     print(f"conceptgraphs-style: {baseline.metrics.summary()}; full: {full}")
     assert full["duplicates"] < baseline.metrics.duplicates, (full, baseline.metrics)

@@ -14,13 +14,13 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from edge_agent.cli import main as edge_agent
-from edge_agent.config import AgentConfig
 from edge_agent.run import run_agent
 from shared import messages
 from shared.sim.clocks import ClockConfig
 from shared.sim.lio import LioConfig as SimLioConfig
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.sim.recording import SimRecording
+from tests.sim_util import replay_agent_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,11 +48,8 @@ def exact_sim(tmp_path_factory) -> Path:
 
 
 def test_a_simulated_capture_has_every_stream_and_exact_poses(exact_sim, tmp_path):
-    config = AgentConfig()
-    config.sim.replay = exact_sim
+    config = replay_agent_config(exact_sim, tmp_path)
     config.lio_time_base = "host"  # the exact run's LiDAR clock is the host's (PTP on)
-    config.recorder.output_dir = tmp_path
-    config.health.console = False
     summary = run_agent(config)
     recording = SimRecording(exact_sim)
     frames = list(recording.frames())
@@ -87,10 +84,7 @@ def test_a_simulated_capture_has_every_stream_and_exact_poses(exact_sim, tmp_pat
 
 
 def test_depth_and_colour_survive_the_recording(exact_sim, tmp_path):
-    config = AgentConfig()
-    config.sim.replay = exact_sim
-    config.recorder.output_dir = tmp_path
-    config.health.console = False
+    config = replay_agent_config(exact_sim, tmp_path)
     summary = run_agent(config)
     capture = read_capture(summary.capture_dir)
     frame = next(iter(SimRecording(exact_sim).frames()))
@@ -159,10 +153,7 @@ def test_sigkill_then_recover_keeps_the_capture(exact_sim, tmp_path):
 
 
 def test_info_reports_a_capture(exact_sim, tmp_path, capsys):
-    config = AgentConfig()
-    config.sim.replay = exact_sim
-    config.recorder.output_dir = tmp_path
-    config.health.console = False
+    config = replay_agent_config(exact_sim, tmp_path)
     summary = run_agent(config)
     assert edge_agent(["info", str(summary.capture_dir)]) == 0
     out = capsys.readouterr().out
@@ -190,12 +181,8 @@ def test_a_replay_gives_the_same_poses_however_far_the_worker_lags(tmp_path, mon
     run_sim(SimConfig(scene="office", seed=3, seconds=4.0, out=sim, lio=late_lio))
 
     def capture(name: str):
-        config = AgentConfig()
-        config.sim.replay = sim
+        config = replay_agent_config(sim, tmp_path, name)
         config.lio_time_base = "host"
-        config.recorder.output_dir = tmp_path
-        config.recorder.capture_name = name
-        config.health.console = False
         return run_agent(config)
 
     prompt = capture("prompt")

@@ -15,7 +15,6 @@ from backend.ingest.capture_reader import (
     count_posed_frames,
     read_posed_frames,
 )
-from edge_agent.config import AgentConfig
 from edge_agent.run import run_agent
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from shared import frames as frame_names
@@ -26,6 +25,7 @@ from shared.sim.clocks import ClockConfig
 from shared.sim.lio import LioConfig as SimLioConfig
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.sim.recording import SimRecording
+from tests.sim_util import replay_agent_config
 
 MS = 1_000_000
 INTRINSICS = CameraIntrinsics(width=8, height=6, fx=10.0, fy=11.0, cx=3.5, cy=2.5)
@@ -269,11 +269,8 @@ def agent_capture(tmp_path_factory):
         clock=ClockConfig.synchronised(latency_s=0.03),
     )
     run_sim(SimConfig(scene="office", seed=2, seconds=1.5, out=out / "sim", lio=exact_lio))
-    config = AgentConfig()
-    config.sim.replay = out / "sim"
+    config = replay_agent_config(out / "sim", out / "captures")
     config.lio_time_base = "host"
-    config.recorder.output_dir = out / "captures"
-    config.health.console = False
     return out / "sim", run_agent(config)
 
 

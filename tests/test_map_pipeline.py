@@ -12,21 +12,14 @@ from backend.cli import main as rag3dsg
 from backend.export.objects import load_objects
 from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.pipeline import BuildConfig, MapConfig, build_graph, build_map
-from edge_agent.config import AgentConfig
-from edge_agent.run import run_agent
-from shared.sim.pipeline import SimConfig, run_sim
+from shared.sim.pipeline import SimConfig
+from tests.sim_util import record_sim_capture
 
 
 @pytest.fixture(scope="module")
 def sim_capture(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("map")
-    run_sim(SimConfig(scene="office", seed=7, seconds=2.0, out=root / "sim"))
-    agent = AgentConfig()
-    agent.sim.replay = root / "sim"
-    agent.recorder.output_dir = root
-    agent.recorder.capture_name = "capture"
-    agent.health.console = False
-    return run_agent(agent).capture_dir
+    return record_sim_capture(SimConfig(scene="office", seed=7, seconds=2.0, out=root / "sim"), root)
 
 
 def rrd_entities(path: Path) -> set[str]:

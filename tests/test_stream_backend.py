@@ -17,16 +17,15 @@ from mcap.reader import make_reader
 from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig
 from backend.ingest.live_source import LiveSourceConfig, LostRange, ZenohLiveSource
 from backend.ingest.sources import McapSource, MessageSource, RawMessage, header_stamp_ns
-from edge_agent.config import AgentConfig
-from edge_agent.run import run_agent
 from edge_agent.sinks.capture_info import capture_files
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig, RecorderListener
 from shared import messages, topics
 from shared.camera import CameraIntrinsics
 from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
 from shared.topics import topic_by_name, zenoh_key
-from shared.sim.pipeline import SimConfig, run_sim
+from shared.sim.pipeline import SimConfig
 from shared.zenoh_session import ZenohConfig, open_session
+from tests.sim_util import record_sim_capture, simulated_build
 from tests.zenoh_util import connecting, free_tcp_port, listening, wait_until
 
 ROBOT = "testbot"
@@ -37,13 +36,7 @@ def sim_capture(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("stream")
     sim = SimConfig(scene="office", seed=3, seconds=1.0, out=root / "sim")
     sim.render.intrinsics = CameraIntrinsics(width=320, height=240, fx=307.0, fy=307.0, cx=160.0, cy=120.0)  # quicker
-    run_sim(sim)
-    agent = AgentConfig()
-    agent.sim.replay = root / "sim"
-    agent.recorder.output_dir = root
-    agent.recorder.capture_name = "capture"
-    agent.health.console = False
-    return run_agent(agent).capture_dir
+    return record_sim_capture(sim, root)
 
 
 def file_messages(capture: Path) -> list[RawMessage]:
@@ -365,14 +358,6 @@ def test_a_stream_cannot_be_counted_but_is_checked_at_its_end(sim_capture):
 
 
 # rag3dsg live ----------------------------------------------------------------------------
-def _simulated(config):
-    config.ingest = CaptureReaderConfig(frame_stride=3)
-    config.perception.segmenter = config.perception.embedder = config.providers.vlm = "simulated"
-    config.maintenance.min_observations = 1
-    config.viz.enabled = False
-    return config
-
-
 @pytest.mark.slow
 def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph(sim_capture, tmp_path):
     from backend.cli import main as rag3dsg
@@ -403,7 +388,7 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     assert file_messages(run / "capture") == agent.messages  # the run kept exactly the agent's file
     stream = json.loads((run / "stream.json").read_text())
     assert stream["complete"] and stream["kept_messages"] == n and stream["lost"] == []
-    build_graph(_simulated(BuildConfig(capture=sim_capture, out=tmp_path / "offline")))
+    build_graph(simulated_build(BuildConfig(capture=sim_capture, out=tmp_path / "offline"), frame_stride=3))
     live, offline = SceneGraph.load(run / "graph.json"), SceneGraph.load(tmp_path / "offline" / "graph.json")
     assert live.nodes and live.nodes == offline.nodes and live.edges == offline.edges
 

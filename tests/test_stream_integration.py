@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 
 from backend.graph.scene_graph import SceneGraph
-from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.ingest.sources import McapSource
 from backend.live import LiveConfig, run_live
 from backend.pipeline import BuildConfig, build_graph
@@ -22,6 +21,7 @@ from edge_agent.config import AgentConfig
 from edge_agent.run import run_agent
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.zenoh_session import ZenohConfig, open_session
+from tests.sim_util import simulated_build
 from tests.zenoh_util import free_tcp_port
 
 ROBOT = "scout-it"
@@ -31,14 +31,6 @@ CUT_S = 3.0
 def messages(capture: Path) -> list[tuple[int, str, int, bytes]]:
     with McapSource(capture) as source:
         return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
-
-
-def simulated(config: BuildConfig) -> BuildConfig:
-    config.ingest = CaptureReaderConfig(frame_stride=5)
-    config.perception.segmenter = config.perception.embedder = config.providers.vlm = "simulated"
-    config.maintenance.min_observations = 1
-    config.viz.enabled = False
-    return config
 
 
 @pytest.mark.slow
@@ -53,7 +45,7 @@ def test_a_link_cut_mid_run_loses_nothing_and_the_live_graph_equals_the_offline_
     client = ZenohConfig(mode="client", connect=endpoint, multicast_scouting=False)
     current_router = router()
 
-    live = simulated(LiveConfig(out=tmp_path / "live", world=tmp_path / "sim" / "world.json"))
+    live = simulated_build(LiveConfig(out=tmp_path / "live", world=tmp_path / "sim" / "world.json"), frame_stride=5)
     live.source.robot = ROBOT
     live.source.zenoh = client
     live.source.start_timeout_s = 60.0
@@ -91,6 +83,6 @@ def test_a_link_cut_mid_run_loses_nothing_and_the_live_graph_equals_the_offline_
     assert stats.received_backfill > 0  # the cut really lost messages, and backfill brought them back
     assert messages(result.capture) == messages(captured[0].capture_dir)
 
-    offline = build_graph(simulated(BuildConfig(capture=captured[0].capture_dir, out=tmp_path / "offline")))
+    offline = build_graph(simulated_build(BuildConfig(capture=captured[0].capture_dir, out=tmp_path / "offline"), frame_stride=5))
     live_graph = SceneGraph.load(tmp_path / "live" / "graph.json")
     assert live_graph.nodes and live_graph.nodes == offline.graph.nodes and live_graph.edges == offline.graph.edges

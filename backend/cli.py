@@ -57,6 +57,7 @@ def convert_command(args: Sequence[str]) -> int:
     import argparse
 
     from backend.ingest.converters import FORMATS, ConvertConfig, convert
+    from backend.ingest.converters.gravity import UP_CHOICES
 
     parser = argparse.ArgumentParser(
         prog="rag3dsg convert",
@@ -69,9 +70,12 @@ def convert_command(args: Sequence[str]) -> int:
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
     parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None,
                         help="override the dataset's intrinsics (TUM sequences without freiburg1/2/3 in their name)")
+    parser.add_argument("--up", choices=UP_CHOICES, default="auto",
+                        help="which way is up in the dataset's frame, written as the map's +z: auto (estimated from the "
+                             "camera trajectory, default), keep (the dataset's frame unchanged) or the axis pointing up")
     options = parser.parse_args(list(args))
     config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames,
-                           intrinsics=tuple(options.intrinsics) if options.intrinsics else None)
+                           intrinsics=tuple(options.intrinsics) if options.intrinsics else None, up=options.up)
     summary = convert(options.format, options.src, options.out, config)
     print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {options.format} {summary.source}")
     for note in summary.notes:

@@ -13,6 +13,7 @@ from backend.ingest.capture_reader import CaptureReadStats, read_posed_frames
 from backend.ingest.converters import FORMATS, ConvertConfig, convert
 from backend.ingest.converters.scannet import scaled_matrix
 from backend.ingest.converters.tum import stamp_from_text
+from backend.ingest.converters.writer import read_conversion_record
 from shared.se3 import Pose
 
 NS = 1_000_000_000
@@ -69,12 +70,16 @@ def test_seven_scenes_excerpt_round_trips(team_shared, tmp_path):
         np.testing.assert_array_equal(frame.depth_m, expected)
         invalid_seen += int((raw == 65535).sum())
         matrix = np.loadtxt(src / f"{stem}.pose.txt")
-        np.testing.assert_allclose(frame.T_map_camera.translation, matrix[:3, 3], rtol=0, atol=1e-12)
+        in_dataset_frame = summary.up.T_map_dataset.inverse() @ frame.T_map_camera  # the map frame is turned z up
+        np.testing.assert_allclose(in_dataset_frame.translation, matrix[:3, 3], rtol=0, atol=1e-12)
         # The files' rotations are orthonormal only to about 5e-5; a rigid pose keeps the nearest rotation.
-        np.testing.assert_allclose(frame.T_map_camera.matrix(), matrix, atol=1e-4)
+        np.testing.assert_allclose(in_dataset_frame.matrix(), matrix, atol=1e-4)
         jpg = cv2.cvtColor(cv2.imread(str(src / f"{stem}.color.jpg")), cv2.COLOR_BGR2RGB)
         np.testing.assert_array_equal(frame.rgb, jpg)  # the dataset's own JPEG is copied, not re-encoded
     assert invalid_seen > 0, "the excerpt's first 20 frames should include invalid (65535) depth"
+    record = read_conversion_record(summary.capture_dir)
+    assert record["format"] == "7scenes" and record["frames_written"] == 20 and record["up_method"] == "trajectory, level plane"
+    np.testing.assert_allclose(record["T_map_dataset"], summary.up.T_map_dataset.matrix(), atol=1e-12)
     stride = convert("7scenes", src, tmp_path / "strided", ConvertConfig(frame_stride=50))
     assert stride.frames_written == 4 and stride.skipped["stride_or_max_frames"] == 196
 
@@ -113,7 +118,7 @@ def test_tum_associates_by_nearest_stamp_and_scales_depth(tmp_path):
     assert [f.stamp_ns for f in frames] == [1305031102175304000, 1305031102211214000, 1305031102275326000]
     for frame, depth_index, pose_index in zip(frames, (0, 1, 3), (0, 1, 2)):
         np.testing.assert_allclose(frame.depth_m, (1000 + 100 * depth_index) / 1000.0, atol=1e-7)
-        dt, dr = frame.T_map_camera.distance_to(_pose(pose_index))
+        dt, dr = frame.T_map_camera.distance_to(summary.up.T_map_dataset @ _pose(pose_index))
         assert dt < 1e-8 and dr < 1e-8
         k = frame.intrinsics
         assert (k.fx, k.fy, k.cx, k.cy) == (517.3, 516.5, 318.6, 255.3)  # TUM's freiburg1 colour calibration
@@ -147,7 +152,7 @@ def test_replica_round_trip(tmp_path):
     assert [f.stamp_ns for f in frames] == [0, NS // 20, 2 * NS // 20]
     for i, frame in enumerate(frames):
         np.testing.assert_allclose(frame.depth_m, round(raws[i] / 6.5535) / 1000.0, atol=1e-7)
-        assert frame.T_map_camera.distance_to(_pose(i))[0] < 1e-9
+        assert frame.T_map_camera.distance_to(summary.up.T_map_dataset @ _pose(i))[0] < 1e-9
         k = frame.intrinsics
         assert (k.fx, k.fy, k.cx, k.cy) == (600.0, 600.0, 599.5, 339.5)
     assert any("1200x680" in note for note in summary.notes)  # the tiny images are not NICE-SLAM's size
@@ -176,7 +181,7 @@ def test_scannet_resizes_colour_to_depth_and_skips_invalid_poses(tmp_path):
         assert frame.rgb.shape == (48, 64, 3)  # resized to the depth resolution
         assert np.abs(frame.rgb.astype(int) - 5 * n).max() <= 2
         np.testing.assert_allclose(frame.depth_m, (1000 + n) / 1000.0, atol=1e-7)
-        assert frame.T_map_camera.distance_to(_pose(n // 10))[0] < 1e-5  # %f keeps 6 decimals
+        assert frame.T_map_camera.distance_to(summary.up.T_map_dataset @ _pose(n // 10))[0] < 1e-5  # %f: 6 decimals
         k = frame.intrinsics
         assert (k.width, k.height, k.fx, k.fy, k.cx, k.cy) == (64, 48, 58.0, 58.5, 31.9, 23.8)
     scaled = scaled_matrix(k_color, (128, 96), (64, 48))
@@ -204,6 +209,6 @@ def test_convert_errors_name_the_problem(tmp_path):
     with pytest.raises(FileExistsError, match="already exists"):
         convert("tum", src, tmp_path / "taken")
     for field, value in (("frame_stride", 0), ("jpeg_quality", 101), ("depth_scale", -1.0), ("frame_rate_hz", 0.0),
-                         ("capture_name", "a b"), ("intrinsics", (0.0, 1.0, 1.0, 1.0))):
+                         ("capture_name", "a b"), ("intrinsics", (0.0, 1.0, 1.0, 1.0)), ("up", "sideways")):
         with pytest.raises(ValueError, match=field):
             ConvertConfig(**{field: value}).validate()

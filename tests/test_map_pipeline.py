@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from backend.cli import main as rag3dsg
@@ -87,6 +88,9 @@ def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_sh
     assert labels.count("cup") >= 1, labels
     cup = next(o for o in result.objects if majority_label(o) == "cup")
     assert max(cup.extent()) < 0.4  # a mug-sized object, not the table top it stands on
+    table = next(o for o in result.objects if majority_label(o) == "dining table")
+    low, high = np.percentile(table.points[:, 2], [2, 98])
+    assert high - low < 0.2 and min(table.extent()[:2]) > 0.8  # converted z up: the table top lies level
     for name in ("graph.rrd", "objects.json", "graph.json", "metrics.json"):
         assert (tmp_path / "run" / name).exists(), name
 

@@ -5,13 +5,17 @@ A converted capture carries, per kept frame and all at the frame's stamp (log ti
 the colour image as JPEG (/camera/color/image_raw/compressed; a dataset's own JPEG bytes are
 copied unchanged when no resizing is needed, otherwise it is encoded at `jpeg_quality`), its
 camera_info, the depth as 16UC1 millimetres (/camera/aligned_depth_to_color/image_raw), the
-dataset's camera-to-world pose as /camera/pose (frame "map") and a /camera/pose_status OK that
-names the dataset as the pose's source. The capture is written into a staging folder beside
-`out` and moved into place once complete, so an interrupted conversion leaves no half capture.
+dataset's camera-to-world pose as /camera/pose (frame "map", rotated so that up is +z, see
+gravity.py) and a /camera/pose_status OK that names the dataset as the pose's source. Beside the
+MCAP files, conversion.json records the source, the frames and the rotation T_map_dataset, so
+results can be taken back into the dataset's frame (e.g. to score against its ground truth).
+The capture is written into a staging folder beside `out` and moved into place once complete,
+so an interrupted conversion leaves no half capture.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import re
 import shutil
@@ -21,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from backend.ingest.converters.gravity import UP_CHOICES, UpAlignment, align_up
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from shared import frames as frame_names
 from shared import messages, topics
@@ -54,6 +59,9 @@ class ConvertConfig:
     """TUM: largest stamp difference when associating rgb with depth and with ground truth, seconds."""
     intrinsics: tuple[float, float, float, float] | None = None
     """Override the camera intrinsics as (fx, fy, cx, cy) in pixels of the written images; None = the dataset's."""
+    up: str = "auto"
+    """Which way is up in the dataset's world frame, written as the map's +z: "auto" (estimated from the
+    camera trajectory), "keep" (the dataset's frame as it is) or the axis that points up ("+x" ... "-z")."""
 
     def validate(self) -> None:
         owner = type(self).__name__
@@ -73,6 +81,8 @@ class ConvertConfig:
             raise ValueError(f"{owner}.depth_scale must be >= 0 units per metre (0 = the format's), got {self.depth_scale!r}")
         if not self.frame_rate_hz > 0:
             raise ValueError(f"{owner}.frame_rate_hz must be > 0, got {self.frame_rate_hz!r}")
+        if self.up not in UP_CHOICES:
+            raise ValueError(f"{owner}.up must be one of {', '.join(UP_CHOICES)}, got {self.up!r}")
         if not self.max_association_s > 0:
             raise ValueError(f"{owner}.max_association_s must be > 0 seconds, got {self.max_association_s!r}")
         if self.intrinsics is not None:
@@ -142,7 +152,9 @@ class ConvertSummary:
     skipped: dict[str, int] = field(default_factory=dict)
     """Dataset frames left out, by reason (stride included as 'stride')."""
     notes: list[str] = field(default_factory=list)
-    """The format reader's assumptions and warnings."""
+    """The format reader's assumptions and warnings, and how up was found."""
+    up: UpAlignment | None = None
+    """The dataset's up direction and the rotation T_map_dataset applied to every pose."""
 
 
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
@@ -230,7 +242,9 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
     skipped = dict(index.skipped)
     if len(chosen) < len(index.frames):
         skipped["stride_or_max_frames"] = len(index.frames) - len(chosen)
-    for note in index.notes:
+    up = align_up(config.up, [f.T_world_camera.rotation for f in index.frames], lambda: sample_world_points(index))
+    notes = [*index.notes, up.note()]
+    for note in notes:
         log.info("%s: %s", index.format, note)
 
     staging = out.parent / f".{out.name}.converting"
@@ -242,19 +256,72 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
     try:
         with recorder:
             for frame in chosen:
-                _write_frame(recorder, frame, index, config)
+                _write_frame(recorder, frame, index, config, up.T_map_dataset)
         if out.exists():
             out.rmdir()
         out.parent.mkdir(parents=True, exist_ok=True)
+        summary = ConvertSummary(format=index.format, source=Path(source), capture_dir=out, frames_written=len(chosen),
+                                 first_stamp_ns=chosen[0].stamp_ns, last_stamp_ns=chosen[-1].stamp_ns,
+                                 intrinsics=intrinsics, skipped=skipped, notes=notes, up=up)
+        _write_record(recorder.capture_dir / CONVERSION_RECORD, summary)
         recorder.capture_dir.rename(out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return ConvertSummary(format=index.format, source=Path(source), capture_dir=out, frames_written=len(chosen),
-                          first_stamp_ns=chosen[0].stamp_ns, last_stamp_ns=chosen[-1].stamp_ns, intrinsics=intrinsics,
-                          skipped=skipped, notes=list(index.notes))
+    return summary
 
 
-def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetIndex, config: ConvertConfig) -> None:
+CONVERSION_RECORD = "conversion.json"
+"""Written beside a converted capture's MCAP files (see `_write_record`)."""
+
+
+def _write_record(path: Path, summary: ConvertSummary) -> None:
+    up = summary.up
+    record = {
+        "format": summary.format,
+        "source": str(summary.source),
+        "frames_written": summary.frames_written,
+        "skipped": summary.skipped,
+        "notes": summary.notes,
+        "up_in_dataset": up.up_in_dataset.tolist() if up else None,
+        "up_method": up.method if up else None,
+        "T_map_dataset": up.T_map_dataset.matrix().tolist() if up else None,
+    }
+    path.write_text(json.dumps(record, indent=2) + "\n")
+
+
+def read_conversion_record(capture_dir: Path) -> dict | None:
+    """A converted capture's conversion.json (T_map_dataset as a 4 x 4 array), or None for other captures."""
+    path = Path(capture_dir) / CONVERSION_RECORD
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    if record.get("T_map_dataset") is not None:
+        record["T_map_dataset"] = np.array(record["T_map_dataset"], dtype=float)
+    return record
+
+
+def sample_world_points(index: DatasetIndex, max_frames: int = 20, pixel_step: int = 8,
+                        max_depth_m: float = 6.0) -> np.ndarray:
+    """Depth points of up to `max_frames` frames spread over the dataset, every `pixel_step`-th
+    pixel each way, in the dataset's world frame (N x 3): what the up estimate fits planes to."""
+    k = index.intrinsics
+    picks = np.unique(np.linspace(0, len(index.frames) - 1, min(max_frames, len(index.frames))).round().astype(int))
+    clouds = []
+    for i in picks:
+        frame = index.frames[i]
+        raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
+        depth = depth_to_mm(raw, index.depth_scale, index.depth_invalid, frame.depth_path)[::pixel_step, ::pixel_step]
+        v, u = np.nonzero((depth > 0) & (depth <= max_depth_m * MM_PER_METRE))
+        z = depth[v, u] / MM_PER_METRE
+        u, v = u * pixel_step, v * pixel_step
+        # Depth pixels are registered to colour; a resized colour keeps the depth's own grid.
+        camera = np.stack([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z], axis=1)
+        clouds.append(frame.T_world_camera.apply(camera))
+    return np.concatenate(clouds) if clouds else np.zeros((0, 3))
+
+
+def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetIndex, config: ConvertConfig,
+                 T_map_dataset: Pose) -> None:
     intrinsics = index.intrinsics
     size = (intrinsics.width, intrinsics.height)
     raw_depth = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
@@ -272,7 +339,7 @@ def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetInde
     write(topics.COLOR_IMAGE, messages.compressed_image(stamp, optical, "jpeg", jpeg))
     write(topics.CAMERA_INFO, messages.camera_info(stamp, optical, intrinsics))
     write(topics.DEPTH_IMAGE, messages.depth_image_16uc1(stamp, optical, depth_mm))
-    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, frame.T_world_camera))
+    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, T_map_dataset @ frame.T_world_camera))
     status = messages.Diagnostic("camera pose", messages.DiagnosticLevel.OK, f"ground truth of the {index.format} dataset",
                                  "", {"method": "dataset", "source": frame.color_path.name})
     write(topics.CAMERA_POSE_STATUS, messages.diagnostic_array(stamp, [status], frame_id=optical))

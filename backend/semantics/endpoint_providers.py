@@ -17,6 +17,7 @@ Endpoint errors (unreachable server, bad key, retries exhausted) raise ChatEndpo
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass
 from typing import Optional
 
@@ -45,6 +46,11 @@ class _EndpointProvider:
         self.name = client.name
         self.failures = 0
         """Answers that could not be used and were replaced by the fallback."""
+        self._failures_lock = threading.Lock()  # objects are described from several threads at once
+
+    def _count_failure(self) -> None:
+        with self._failures_lock:
+            self.failures += 1
 
 
 class EndpointCaptioner(_EndpointProvider, Captioner):
@@ -62,7 +68,7 @@ class EndpointCaptioner(_EndpointProvider, Captioner):
         reply = self.client.chat(prompt, images=[image.rgb], role=role)
         caption = parse_caption(reply.text)
         if caption == INVALID_CAPTION:
-            self.failures += 1
+            self._count_failure()
         return caption
 
 
@@ -73,7 +79,7 @@ class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
         answer = ask_json(self.client, load_prompt("background"), BackgroundReply,
                           fields={"caption": caption}, images=[image.rgb], role="background")
         if answer.value is None:
-            self.failures += 1
+            self._count_failure()
             return False
         return answer.value.is_background
 
@@ -86,7 +92,7 @@ class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
         answer = ask_json(self.client, load_prompt("consensus"), ConsensusReply,
                           fields={"captions_json": query}, role="consensus")
         if answer.value is None:
-            self.failures += 1
+            self._count_failure()
             return INVALID_CAPTION
         return answer.value.object_tag
 
@@ -109,7 +115,7 @@ class EndpointRelationJudge(_EndpointProvider, RelationJudge):
         answer = ask_json(self.client, load_prompt("relation"), RelationReply,
                           fields={"objects_json": query}, role="relation")
         if answer.value is None:
-            self.failures += 1
+            self._count_failure()
             return RelationAnswer(relation="none", reason=f"unusable LLM answer: {answer.error}")
         return RelationAnswer(relation=answer.value.object_relation, reason=answer.value.reason)
 

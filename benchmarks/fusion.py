@@ -1,7 +1,7 @@
 """Benchmark of object fusion: dynamic downsampling (Algorithm 1) against the fixed-voxel
 ConceptGraphs-style baseline, on the same capture in one run.
 
-    python -m benchmarks.fusion CAPTURE [--stride 1] [--max-frames 0]
+    python -m benchmarks.fusion CAPTURE [--stride 1] [--max-frames 0] [--delta-samples 0.015 0.02]
 
 CAPTURE is a simulated capture (edge agent on the synthetic world), mapped with the simulated
 providers so that recall can be scored. Each method runs in a fresh child process, one after
@@ -15,7 +15,8 @@ the other, so that peak memory is its own. Reported per method:
 - recall and duplicates against the ground truth.
 
 Baselines: 2.5 cm voxels (ConceptGraphs' base config) and 1 cm voxels (ConceptGraphs' realtime
-config).
+config). `--delta-samples` adds dynamic runs with other base constants (the paper's default is
+0.01 m; its hyperparameter study sweeps 0.008 to 0.030 m), to show the speed-accuracy trade-off.
 """
 
 from __future__ import annotations
@@ -31,10 +32,21 @@ from pathlib import Path
 from benchmarks.machine import describe_machine
 
 METHODS = {
-    "dynamic (delta_sample 0.01)": ("dynamic", None),
+    "dynamic (delta_sample 0.01)": ("dynamic", 0.01),
     "fixed voxel 2.5 cm": ("fixed_voxel", 0.025),
     "fixed voxel 1 cm": ("fixed_voxel", 0.01),
 }
+"""name -> (fusion method, metres: delta_sample for "dynamic", the voxel edge for "fixed_voxel")."""
+
+
+def methods(extra_delta_samples: list[float]) -> dict[str, tuple[str, float]]:
+    """The compared methods: ours at the paper's default, the two baselines, then ours at each extra delta_sample."""
+    chosen = dict(METHODS)
+    for delta in extra_delta_samples:
+        if not delta > 0:
+            raise SystemExit(f"--delta-samples must be positive metres, got {delta}")
+        chosen[f"dynamic (delta_sample {delta:g})"] = ("dynamic", delta)
+    return chosen
 
 
 @dataclass
@@ -63,17 +75,22 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def run_method(name: str, capture: Path, stride: int, max_frames: int, out: Path) -> MethodResult:
+def run_method(name: str, method: tuple[str, float], capture: Path, stride: int, max_frames: int,
+               out: Path) -> MethodResult:
     """One method in this (fresh) process."""
     from backend.eval.mapping_metrics import evaluate_mapping
     from backend.ingest.capture_reader import CaptureReaderConfig
     from backend.mapping.baseline import FixedVoxelConfig
+    from backend.mapping.downsample import SampleConfig
     from backend.mapping.fusion import FusionConfig
     from backend.pipeline import MapConfig, build_map
     import open3d  # noqa: F401  (imported before the baseline RSS is read, as the run needs it)
 
-    method, voxel = METHODS[name]
-    fusion = FusionConfig() if voxel is None else FusionConfig(method=method, fixed_voxel=FixedVoxelConfig(voxel_m=voxel))
+    kind, metres = method
+    if kind == "dynamic":
+        fusion = FusionConfig(sample=SampleConfig(delta_sample=metres))
+    else:
+        fusion = FusionConfig(method=kind, fixed_voxel=FixedVoxelConfig(voxel_m=metres))
     config = MapConfig(capture=capture, out=out, ingest=CaptureReaderConfig(frame_stride=stride, max_frames=max_frames),
                        fusion=fusion)
     config.perception.segmenter = "simulated"
@@ -107,25 +124,30 @@ def main() -> None:
     parser.add_argument("capture", type=Path)
     parser.add_argument("--max-frames", type=int, default=0, help="0 = the whole capture")
     parser.add_argument("--stride", type=int, default=1)
+    parser.add_argument("--delta-samples", type=float, nargs="*", default=[],
+                        help="extra dynamic runs with these delta_sample values, metres")
     options = parser.parse_args()
+    chosen = methods(options.delta_samples)
     print(f"machine: {describe_machine()}")
     rows: list[MethodResult] = []
     context = multiprocessing.get_context("spawn")
     with tempfile.TemporaryDirectory() as tmp:
-        for i, name in enumerate(METHODS):
+        for i, (name, method) in enumerate(chosen.items()):
             with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-                row = pool.submit(run_method, name, options.capture, options.stride, options.max_frames, Path(tmp) / str(i)).result()
+                row = pool.submit(run_method, name, method, options.capture, options.stride, options.max_frames,
+                                  Path(tmp) / str(i)).result()
             rows.append(row)
             print(f"{name}: {row.frames} frames, fusion {1000 * row.fusion_s_per_frame:.1f} ms/frame, local extraction "
                   f"{1000 * row.extraction_s_per_frame:.1f} ms/frame, peak RSS {row.peak_rss_mb:.0f} MB "
                   f"(+{row.rss_growth_mb:.0f} MB over imports), {row.points} points in {row.objects} objects, "
                   f"{row.nn_tests} nn tests, {row.merged} merges, {row.created} new objects; {row.summary}", flush=True)
-    dynamic = rows[0]
-    for row in rows[1:]:
-        print(f"dynamic against {row.name}: fusion {row.fusion_s_per_frame / dynamic.fusion_s_per_frame:.2f}x faster, "
-              f"fusion + extraction {(row.fusion_s_per_frame + row.extraction_s_per_frame) / (dynamic.fusion_s_per_frame + dynamic.extraction_s_per_frame):.2f}x, "
-              f"peak memory growth {row.rss_growth_mb / max(dynamic.rss_growth_mb, 1e-9):.2f}x, "
-              f"recall {dynamic.recall:.3f} vs {row.recall:.3f}")
+    baselines = [row for row in rows if row.name.startswith("fixed voxel")]
+    for dynamic in (row for row in rows if row.name.startswith("dynamic")):
+        for row in baselines:
+            print(f"{dynamic.name} against {row.name}: fusion {row.fusion_s_per_frame / dynamic.fusion_s_per_frame:.2f}x faster, "
+                  f"fusion + extraction {(row.fusion_s_per_frame + row.extraction_s_per_frame) / (dynamic.fusion_s_per_frame + dynamic.extraction_s_per_frame):.2f}x, "
+                  f"peak memory growth {row.rss_growth_mb / max(dynamic.rss_growth_mb, 1e-9):.2f}x, "
+                  f"recall {dynamic.recall:.3f} vs {row.recall:.3f}")
 
 
 if __name__ == "__main__":

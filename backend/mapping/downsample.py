@@ -15,6 +15,11 @@ Open3D's legacy `PointCloud.voxel_down_sample` is used: measured on this machine
 is 2.5-5x faster than the tensor API and 1.3x faster than a NumPy bincount grid, e.g. a 300k
 point wall at 3.2 cm: legacy 40 ms, tensor 97 ms, NumPy 53 ms; a 3k point cup: 0.34 / 1.95 /
 0.64 ms.
+
+NumPy's reductions and fancy indexing along axis 0 of an N x 3 array are slow (NumPy 2.4: the
+inner loop runs over the 3 columns), so boxes are six 1-D column reductions (`bounds`, ~17x
+faster for 20k points: 45 vs 750 us for the min) and row subsets use `np.take`/`np.compress`
+(~8x faster than `points[index]`). Min, max and copies are exact, so the results are the same.
 """
 
 from __future__ import annotations
@@ -23,6 +28,9 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
+
+Box = tuple[np.ndarray, np.ndarray]
+"""An axis-aligned box as its (min corner, max corner), each of shape (3,)."""
 
 
 @dataclass
@@ -44,11 +52,12 @@ class SampleConfig:
         if self.min_voxel_m < 0:
             raise ValueError(f"SampleConfig.min_voxel_m must be >= 0, got {self.min_voxel_m}")
 
-    def voxel_size(self, points: np.ndarray) -> float:
-        """The voxel edge (metres) this config gives a cloud: fixed, or dynamic from its extent."""
+    def voxel_size(self, points: np.ndarray, box: Optional[Box] = None) -> float:
+        """The voxel edge (metres) this config gives a cloud: fixed, or dynamic from its extent
+        (`box`: the cloud's (min, max) corners when the caller knows them, saving the scan)."""
         if self.fixed_voxel_m is not None:
             return float(self.fixed_voxel_m)
-        return dynamic_voxel_size(points, self.delta_sample)
+        return dynamic_voxel_size(points, self.delta_sample, box)
 
 
 def _check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
@@ -58,19 +67,28 @@ def _check_points(points: np.ndarray, name: str = "points") -> np.ndarray:
     return pts
 
 
-def bbox_diagonal(points: np.ndarray) -> float:
-    """Length (metres) of the diagonal of the axis-aligned box of an N x 3 cloud (0 when N < 2)."""
+def bounds(points: np.ndarray) -> Box:
+    """(min corner, max corner) of a non-empty N x 3 cloud, equal to `points.min(axis=0)`,
+    `points.max(axis=0)` but computed per column (see the module docs for why)."""
+    columns = [points[:, k] for k in range(3)]
+    return np.array([c.min() for c in columns]), np.array([c.max() for c in columns])
+
+
+def bbox_diagonal(points: np.ndarray, box: Optional[Box] = None) -> float:
+    """Length (metres) of the diagonal of the axis-aligned box of an N x 3 cloud (0 when N < 2);
+    `box`, when given, is that cloud's (min, max) corners."""
     pts = _check_points(points)
     if len(pts) == 0:
         return 0.0
-    return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+    lo, hi = bounds(pts) if box is None else box
+    return float(np.linalg.norm(hi - lo))
 
 
-def dynamic_voxel_size(points: np.ndarray, delta_sample: float = 0.01) -> float:
+def dynamic_voxel_size(points: np.ndarray, delta_sample: float = 0.01, box: Optional[Box] = None) -> float:
     """delta_sample * sqrt(diagonal of the cloud's axis-aligned box), metres (paper eq. 1)."""
     if not delta_sample > 0:
         raise ValueError(f"delta_sample must be > 0 metres, got {delta_sample}")
-    return float(delta_sample * np.sqrt(bbox_diagonal(points)))
+    return float(delta_sample * np.sqrt(bbox_diagonal(points, box)))
 
 
 def voxel_downsample(
@@ -100,9 +118,12 @@ def voxel_downsample(
     return np.asarray(down.points).copy(), np.asarray(down.colors).astype(np.float32)
 
 
-def downsample(points: np.ndarray, colors: Optional[np.ndarray], config: SampleConfig) -> tuple[np.ndarray, np.ndarray, float]:
-    """Downsample with the voxel `config` gives this cloud; returns (points, colors, voxel)."""
-    voxel = config.voxel_size(points)
+def downsample(
+    points: np.ndarray, colors: Optional[np.ndarray], config: SampleConfig, box: Optional[Box] = None
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Downsample with the voxel `config` gives this cloud (`box`: its (min, max) corners, when
+    known); returns (points, colors, voxel)."""
+    voxel = config.voxel_size(points, box)
     pts, cols = voxel_downsample(points, colors, voxel, config.min_voxel_m)
     return pts, cols, voxel
 
@@ -116,5 +137,9 @@ def cap_points(
         raise ValueError(f"max_points must be >= 0 (0 = no cap), got {max_points}")
     if max_points == 0 or len(points) <= max_points:
         return points, colors
-    keep = np.sort(np.random.default_rng(list(seed)).choice(len(points), size=max_points, replace=False))
-    return points[keep], colors[keep]
+    chosen = np.random.default_rng(list(seed)).choice(len(points), size=max_points, replace=False)
+    # The chosen indices in ascending order: a mask and flatnonzero beat np.sort (~0.3 ms at 20k).
+    mask = np.zeros(len(points), dtype=bool)
+    mask[chosen] = True
+    keep = np.flatnonzero(mask)
+    return np.take(points, keep, axis=0), np.take(colors, keep, axis=0)

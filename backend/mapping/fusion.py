@@ -46,8 +46,10 @@ candidates for the frame's other segments unless `match_objects_created_this_fra
 Speed: global clouds are capped at `max_points_per_object` (a seeded random subset, see
 `downsample.cap_points`) so walls and floors, slabs thickened by depth noise, do not make each
 KD-tree build and query cost 10^5 points; candidates are prefiltered by axis-aligned box overlap expanded by delta_nn (beyond it
-dnnratio is exactly 0, so the prefilter changes no result), and each global object keeps a
-SciPy cKDTree that is rebuilt only after its points change.
+dnnratio is exactly 0, so the prefilter changes no result), only those that can still be the
+best match are measured (`overlap.overlaps_that_can_win`, same match), and each global object
+keeps a SciPy cKDTree that is rebuilt only after its points change. A merged cloud's voxel comes
+from the union of the two boxes already known, not from a scan of the stacked points.
 """
 
 from __future__ import annotations
@@ -59,9 +61,9 @@ from typing import Literal, Optional, Union
 import numpy as np
 
 from backend.mapping.baseline import FixedVoxelConfig, FixedVoxelPolicy
-from backend.mapping.downsample import SampleConfig, cap_points, downsample
+from backend.mapping.downsample import Box, SampleConfig, bounds, cap_points, downsample
 from backend.mapping.objects import Crop, LocalObject, MapObject
-from backend.mapping.overlap import CandidateRows, ObjectGeometry, nn_count, nn_ratio, ratio_to
+from backend.mapping.overlap import CandidateRows, ObjectGeometry, nn_count, nn_ratio, overlaps_that_can_win, ratio_to
 
 __all__ = ["FusionConfig", "FusionStats", "ObjectMap", "DynamicPolicy", "make_object_map", "nn_count", "nn_ratio", "top_crops"]
 
@@ -123,6 +125,8 @@ class DynamicPolicy:
         return self.sample.delta_sample * (sqrt_diag_local + np.asarray(sqrt_diag_global, dtype=np.float64)) / 2.0
 
     def score(self, cosine: np.ndarray, spatial: np.ndarray) -> np.ndarray:
+        """theta per row; never falls as `spatial` grows, which fusion's pruning relies on (as
+        FixedVoxelPolicy's: its weight 1 + phys_bias is >= 0)."""
         semantic = np.asarray(cosine) / 2.0 + 0.5 if self.use_semantic else 0.0
         return semantic + np.asarray(spatial)
 
@@ -138,7 +142,7 @@ class FusionStats:
     merged: int = 0
     created: int = 0
     nn_tests: int = 0
-    """dnnratio evaluations (candidate pairs that survived the box prefilter)."""
+    """Candidate pairs that survived the box prefilter (those whose dnnratio could be needed)."""
 
     def add(self, other: FusionStats) -> None:
         self.local_objects += other.local_objects
@@ -194,6 +198,11 @@ class ObjectMap:
         """The voxel edge this map's method gives a cloud, metres."""
         return self.policy.sample.voxel_size(points)
 
+    def object_voxel_size(self, object_id: int) -> float:
+        """`voxel_size` of one of the map's objects, from its cached box."""
+        geo = self.geometry(object_id)
+        return self.policy.sample.voxel_size(geo.points, (geo.lo, geo.hi))
+
     def geometry(self, object_id: int) -> ObjectGeometry:
         geo = self._geometry.get(object_id)
         if geo is None:
@@ -235,7 +244,8 @@ class ObjectMap:
         result: list[int] = []
         for index, local in enumerate(local_objects):
             points, embedding = self._check_local(local, index)
-            best_row = self._best_match(points, embedding, rows, local.label)
+            box = bounds(points)
+            best_row = self._best_match(points, box, embedding, rows, local.label)
             if best_row is None:
                 obj = self._create(local, points, embedding, frame_index)
                 if self.config.match_objects_created_this_frame:
@@ -243,7 +253,7 @@ class ObjectMap:
                     rows = self._candidate_rows(candidate_ids)
                 self.stats.created += 1
             else:
-                obj = self._merge_local(self._objects[rows.ids[best_row]], local, embedding, frame_index)
+                obj = self._merge_local(self._objects[rows.ids[best_row]], local, box, embedding, frame_index)
                 rows.refresh(best_row, self.geometry(obj.id), obj.embedding)
                 self.stats.merged += 1
             result.append(obj.id)
@@ -271,27 +281,33 @@ class ObjectMap:
         return not votes or votes.most_common(1)[0][0] == label
 
     def _best_match(
-        self, points: np.ndarray, embedding: np.ndarray, rows: CandidateRows, label: Optional[str] = None
+        self, points: np.ndarray, box: Box, embedding: np.ndarray, rows: CandidateRows, label: Optional[str] = None
     ) -> Optional[int]:
+        """The row of the best candidate for the local `points` (whose box is `box`), or None."""
         if len(rows.ids) == 0:
             return None
-        lo_l, hi_l = points.min(axis=0), points.max(axis=0)
+        lo_l, hi_l = box
         sqrt_diag_l = float(np.sqrt(np.linalg.norm(hi_l - lo_l)))
         radius = self.policy.nn_radius(sqrt_diag_l, rows.sqrt_diag)
         near = np.all((rows.lo - radius[:, None] <= hi_l) & (rows.hi + radius[:, None] >= lo_l), axis=1)
         if label is not None and self.config.keep_detector_labels_apart:
             near &= np.array([self._label_allows(label, i) for i in rows.ids])
-        spatial = np.zeros(len(rows.ids))
-        for r in np.flatnonzero(near):
-            spatial[r] = ratio_to(points, rows.geometry[r], float(radius[r]))
         self.stats.nn_tests += int(np.count_nonzero(near))
-        if self.config.require_overlap:
-            candidate = (spatial > 0) & (spatial >= self.config.min_overlap_ratio)
+        cosine = rows.embeddings @ embedding
+        if self.config.require_overlap:  # only rows that can still win are measured: the same match
+            floor, min_ratio = max(self.policy.threshold, 0.0), self.config.min_overlap_ratio
+            spatial, measured = overlaps_that_can_win(
+                points, rows, np.flatnonzero(near), radius, cosine, self.policy.score, min_ratio, floor
+            )
+            candidate = measured & (spatial > 0) & (spatial >= min_ratio)
         else:
+            spatial = np.zeros(len(rows.ids))
+            for r in np.flatnonzero(near):
+                spatial[r] = ratio_to(points, rows.geometry[r], float(radius[r]))
             candidate = np.ones(len(rows.ids), dtype=bool)
         if not candidate.any():
             return None
-        score = np.where(candidate, self.policy.score(rows.embeddings @ embedding, spatial), -np.inf)
+        score = np.where(candidate, self.policy.score(cosine, spatial), -np.inf)
         best = int(np.argmax(score))  # first of equal maxima, as Algorithm 1's strict ">" scan
         # Algorithm 1 starts max_similarity at 0: a best score <= 0 leaves best_match None.
         if score[best] > 0.0 and score[best] > self.policy.threshold:
@@ -319,8 +335,11 @@ class ObjectMap:
         self._objects[obj.id] = obj
         return obj
 
-    def _merge_local(self, obj: MapObject, local: LocalObject, embedding: np.ndarray, frame_index: int) -> MapObject:
-        self._set_points(obj, np.vstack([obj.points, local.points]), np.vstack([obj.colors, local.colors]))
+    def _merge_local(
+        self, obj: MapObject, local: LocalObject, box: Box, embedding: np.ndarray, frame_index: int
+    ) -> MapObject:
+        union_box = self._union_box(self.geometry(obj.id), box)
+        self._set_points(obj, np.vstack([obj.points, local.points]), np.vstack([obj.colors, local.colors]), union_box)
         # The paper's moving average weights the global embedding by its observation count;
         # re-normalising keeps later dot products true cosine similarities.
         n = obj.n_observations
@@ -334,8 +353,14 @@ class ObjectMap:
         obj.last_frame = max(obj.last_frame, frame_index)
         return obj
 
-    def _set_points(self, obj: MapObject, points: np.ndarray, colors: np.ndarray) -> None:
-        pts, cols, _ = downsample(points, colors, self.policy.sample)
+    @staticmethod
+    def _union_box(geo: ObjectGeometry, box: Box) -> Box:
+        # Min and max are exact: equal to the box of the stacked clouds.
+        return np.minimum(geo.lo, box[0]), np.maximum(geo.hi, box[1])
+
+    def _set_points(self, obj: MapObject, points: np.ndarray, colors: np.ndarray, box: Optional[Box] = None) -> None:
+        """Re-downsample and cap `points` (whose box is `box`, when known) as the object's cloud."""
+        pts, cols, _ = downsample(points, colors, self.policy.sample, box)
         obj.points, obj.colors = cap_points(pts, cols, self.config.max_points_per_object, (obj.id, obj.n_observations))
         self._geometry.pop(obj.id, None)
 
@@ -354,7 +379,9 @@ class ObjectMap:
         if keep_id == absorb_id:
             raise ValueError(f"cannot merge object {keep_id} into itself")
         keep, gone = self.get(keep_id), self.get(absorb_id)
-        self._set_points(keep, np.vstack([keep.points, gone.points]), np.vstack([keep.colors, gone.colors]))
+        gone_geo = self.geometry(absorb_id)
+        union_box = self._union_box(self.geometry(keep_id), (gone_geo.lo, gone_geo.hi))
+        self._set_points(keep, np.vstack([keep.points, gone.points]), np.vstack([keep.colors, gone.colors]), union_box)
         n1, n2 = keep.n_observations, gone.n_observations
         keep.embedding = _unit(n1 * keep.embedding + n2 * gone.embedding, f"object {keep_id}'s merged embedding")
         keep.n_observations = n1 + n2

@@ -72,7 +72,8 @@ def convert_command(args: Sequence[str]) -> int:
                         help="override the dataset's intrinsics (TUM sequences without freiburg1/2/3 in their name)")
     parser.add_argument("--up", choices=UP_CHOICES, default="auto",
                         help="which way is up in the dataset's frame, written as the map's +z: auto (estimated from the "
-                             "camera trajectory, default), keep (the dataset's frame unchanged) or the axis pointing up")
+                             "camera trajectory and the largest level plane, default), trajectory (the trajectory alone), keep (the "
+                             "dataset's frame unchanged) or the axis pointing up (write a negative one as --up=-y)")
     options = parser.parse_args(list(args))
     config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames,
                            intrinsics=tuple(options.intrinsics) if options.intrinsics else None, up=options.up)

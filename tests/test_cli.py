@@ -65,8 +65,15 @@ def test_convert_writes_a_capture_the_edge_tools_read(team_shared, tmp_path, cap
     out = tmp_path / "kitchen"
     assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(out),
                     "--max-frames", "4"]) == 0
-    assert "4 frames" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "4 frames" in printed and "rotated by" in printed  # the map frame is turned z up, and says so
     assert count_posed_frames(out) == 4
+    from backend.ingest.converters.writer import read_conversion_record
+
+    assert read_conversion_record(out)["up_method"] == "trajectory, level plane"
+    assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(tmp_path / "y"),
+                    "--max-frames", "1", "--up=-y"]) == 0
+    assert read_conversion_record(tmp_path / "y")["up_in_dataset"] == [0.0, -1.0, 0.0]
     assert edge_agent(["info", str(out)]) == 0
     assert "4 of 4 colour frames" in capsys.readouterr().out
 

@@ -84,7 +84,7 @@ class UpAlignment:
         up = ", ".join(f"{v:+.3f}" for v in self.up_in_dataset)
         text = f"map frame: up in the dataset's frame is ({up}) ({self.method}), rotated by {self.angle_deg:.1f} deg onto +z"
         if self.method == "trajectory, no turn":
-            text += "; the camera never turned, so its mean pitch is left in the estimate (pass --up AXIS if known)"
+            text += "; the camera never turned, so its mean pitch is left in the estimate (pass --up=AXIS if it is known)"
         return text
 
 

@@ -304,3 +304,52 @@ def test_agent_capture_poses_match_the_synthetic_truth(agent_capture):
     assert stats.yielded + stats.unposed + stats.unpaired_color == stats.color_frames
     if "/sim/instance" in summary.messages_per_topic:
         assert all(f.instance is not None for f in frames) and stats.missing_instance == 0
+
+
+def _capture_of_stamps(root: Path, color_ms: list[int], depth_ms: list[int]) -> Path:
+    """Colour (posed) and depth frames written in stamp order; depth frame k holds 1000 + k mm."""
+    b = CaptureBuilder(root)
+    for t, kind, k in sorted([(t, 0, k) for k, t in enumerate(color_ms)] + [(t, 1, k) for k, t in enumerate(depth_ms)]):
+        if kind == 0:
+            b.color(t * MS, _rgb(0))
+            b.pose(t * MS, _pose(k), log=t * MS)
+        else:
+            b.depth(t * MS, np.full((6, 8), 1000 + k, dtype=np.uint16))
+    return b.close()
+
+
+def _reader_pairs(capture: Path, color_ms: list[int]) -> list[tuple[int, int]]:
+    index = {t * MS: k for k, t in enumerate(color_ms)}
+    return [(index[f.stamp_ns], int(round(float(f.depth_m[0, 0]) * 1000)) - 1000) for f in read_posed_frames(capture)]
+
+
+def test_a_depth_frame_nearer_to_a_later_colour_frame_still_pairs_when_that_frame_takes_another(tmp_path):
+    # Depth 1101 is 23 ms from colour 1078 and 18 ms from colour 1119, but colour 1119 takes depth
+    # 1123 (4 ms): so 1101 is free for 1078, as the agent pairs it.
+    color, depth = [1036, 1078, 1119], [1044, 1101, 1123]
+    assert _reader_pairs(_capture_of_stamps(tmp_path, color, depth), color) == [(0, 0), (1, 1), (2, 2)]
+
+
+def test_the_reader_pairs_a_capture_as_the_agent_paired_it(tmp_path):
+    """Random 30 Hz-ish streams with jitter, drops and an offset: the reader's pairs are the
+    agent's live pairer's (edge_agent.sync.pairing), frame for frame."""
+    from edge_agent.sensors.base import ColorFrame, DepthFrame
+    from edge_agent.sync.pairing import ColorDepthPairer
+
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        streams = []
+        for offset in (0, int(rng.integers(-30, 30))):
+            stamps = np.cumsum(rng.uniform(20, 45, 40)).round().astype(int) + 1000 + offset
+            streams.append(sorted({int(t) for t in stamps[rng.random(40) > 0.15]}))
+        color, depth = streams
+        agent = ColorDepthPairer()
+        pairs = []
+        for t, kind, k in sorted([(t, 0, k) for k, t in enumerate(color)] + [(t, 1, k) for k, t in enumerate(depth)]):
+            if kind == 0:
+                pairs += agent.push_color(ColorFrame(t * MS, t * MS, t * MS, k, None, INTRINSICS))
+            else:
+                pairs += agent.push_depth(DepthFrame(t * MS, t * MS, t * MS, k, None))
+        pairs += agent.flush()
+        expected = sorted((p.color.frame_number, p.depth.frame_number) for p in pairs)
+        assert _reader_pairs(_capture_of_stamps(tmp_path / str(seed), color, depth), color) == expected, seed

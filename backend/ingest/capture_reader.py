@@ -13,11 +13,9 @@ memory:
   how the agent writes it; /camera/pose_status ERROR says a frame is unposed;
 - ground truth: /sim/instance (16UC1 instance ids, synthetic world only), by exact stamp.
 
-Pairing follows the agent's rule (edge_agent.sync.pairing): each colour frame takes the depth
-frame nearest in stamp within the bound, a depth frame serves one colour frame, and where two
-colour frames want the same depth frame the nearer one gets it. A colour frame is decided once
-the depth stream has passed its stamp + bound and the colour stream its stamp + twice the bound
-(every candidate and every competitor has then been seen), or at the end of the capture.
+Pairing is the agent's own (shared.pairing, which edge_agent.sync.pairing applies live): pairs
+are taken nearest stamps first, a depth frame serves one colour frame, and a pair is committed
+once no later message could beat it, so a capture's frames are paired as the robot paired them.
 
 A frame without a pose is skipped and counted, never given a guessed pose. Frames are yielded
 in colour-stamp order.
@@ -38,6 +36,7 @@ from backend.ingest.frames import PosedFrame
 from backend.ingest.sources import McapSource, MessageSource
 from shared import messages
 from shared.camera import CameraIntrinsics
+from shared.pairing import StampPairer
 from shared.se3 import Pose
 from shared.timeutil import seconds_to_ns
 from shared.topics import (
@@ -57,6 +56,10 @@ _UNPOSED_LEVELS = (int(messages.DiagnosticLevel.ERROR), int(messages.DiagnosticL
 _BY_NAME = {topic.name: topic for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS,
                                             SIM_INSTANCE)}
 _WANTED = frozenset(_BY_NAME)
+_PAIRING_BUFFER = 64
+"""Frames per stream the pairer holds while waiting for partners. The agent's live pairer holds
+8, but a file or stream may carry one stream a little behind the other in write order; 64
+colour or decoded depth frames (about 2 s at 30 Hz, at most ~80 MB of depth) is ample."""
 
 
 @dataclass
@@ -187,30 +190,25 @@ class CaptureReader:
         if decode:  # count into the caller's object (read_posed_frames hands one in), from zero
             self.stats.__dict__.update(stats.__dict__)
             stats = self.stats
-        delta = int(seconds_to_ns(float(config.max_pair_delta_s)))
         wait = int(seconds_to_ns(float(config.pose_wait_s)))
         pending: dict[int, _Pending] = {}
         order: list[int] = []  # heap of undecided colour stamps
-        depths: dict[int, np.ndarray | None] = {}  # depth stamp -> mm (None in count mode), not yet taken
+        # colour stamp -> depth mm (None in count mode)
+        pairer: StampPairer[int, np.ndarray | None] = StampPairer(int(seconds_to_ns(float(config.max_pair_delta_s))),
+                                                                   _PAIRING_BUFFER)
         poses: dict[int, Pose] = {}
         unposed: set[int] = set()
         infos: dict[int, CameraIntrinsics] = {}
         latest_info: list[CameraIntrinsics | None] = [None]
         instances: dict[int, np.ndarray | None] = {}
-        latest = {"color": -1, "depth": -1, "log": 0}
+        latest = {"log": 0}
         kept = paired_count = 0
 
-        def pair_head(stamp: int, final: bool) -> bool | None:
-            """Decide the depth partner of the oldest undecided colour frame (None: not yet decidable)."""
-            if not final and (latest["depth"] <= stamp + delta or latest["color"] <= stamp + 2 * delta):
-                return None
-            for d_stamp in sorted((d for d in depths if abs(d - stamp) <= delta), key=lambda d: (abs(d - stamp), d)):
-                gap = abs(d_stamp - stamp)
-                if any(abs(d_stamp - other) < gap for other in pending if other > stamp):
-                    continue  # a later colour frame is nearer to this depth frame
-                pending[stamp].depth_mm = depths.pop(d_stamp)
-                return True
-            return False
+        def take(pairs: list[tuple[int, np.ndarray | None, int]]) -> None:
+            for color_stamp, depth_mm, _ in pairs:
+                pending[color_stamp].depth_mm = depth_mm
+                pending[color_stamp].paired = True
+            stats.unpaired_depth = pairer.counts.depth_unmatched + pairer.counts.depth_overflow
 
         def release(final: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, np.ndarray | None]]:
             nonlocal kept, paired_count
@@ -218,12 +216,12 @@ class CaptureReader:
                 stamp = order[0]
                 head = pending[stamp]
                 if head.paired is None:
-                    head.paired = pair_head(stamp, final)
-                    if head.paired is None:
-                        return
-                    if head.paired:
-                        head.index = paired_count
-                        paired_count += 1
+                    if not final and stamp in pairer.waiting_color_stamps():
+                        return  # its depth partner may still come
+                    head.paired = False  # the pairer gave up on it
+                if head.paired and head.index < 0:
+                    head.index = paired_count
+                    paired_count += 1
                 if head.paired:
                     pose = poses.get(stamp)
                     if pose is None and stamp not in unposed and not final and latest["log"] - head.log_ns <= wait:
@@ -232,9 +230,6 @@ class CaptureReader:
                         return
                 heapq.heappop(order)
                 del pending[stamp]
-                for old in [d for d in depths if d < stamp - delta]:  # no undecided colour frame can take these
-                    del depths[old]
-                    stats.unpaired_depth += 1
                 intrinsics = infos.pop(stamp, None) or latest_info[0]
                 for old in [s for s in infos if s < stamp]:
                     del infos[old]
@@ -275,13 +270,12 @@ class CaptureReader:
                     continue
                 pending[stamp] = _Pending(stamp, log_ns, bytes(msg.data))
                 heapq.heappush(order, stamp)
-                latest["color"] = max(latest["color"], stamp)
+                take(pairer.push_color(stamp, stamp))
             elif topic == DEPTH_IMAGE.name:
                 msg = messages.decode(data, DEPTH_IMAGE.msgtype)
                 stamp = messages.stamp_ns(msg)
                 stats.depth_frames += 1
-                depths[stamp] = messages.depth_from_image(msg) if decode else None
-                latest["depth"] = max(latest["depth"], stamp)
+                take(pairer.push_depth(stamp, messages.depth_from_image(msg) if decode else None))
             elif topic == CAMERA_INFO.name:
                 msg = messages.decode(data, CAMERA_INFO.msgtype)
                 info = messages.intrinsics_from_camera_info(msg)
@@ -300,8 +294,8 @@ class CaptureReader:
             yield from release(final=False)
             if config.max_frames and kept >= config.max_frames:
                 return
+        take(pairer.flush())
         yield from release(final=True)
-        stats.unpaired_depth += len(depths)
         if not self.source.replayable:
             _check_topics(self.path, self.topics)
         if stats.posed == 0 and stats.color_frames:

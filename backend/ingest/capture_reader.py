@@ -119,6 +119,11 @@ class CaptureReadStats:
     yielded: int = 0
     """Frames handed out."""
 
+    def reset(self, files: list[Path]) -> None:
+        """Back to zero counts for a new pass over `files` (in place: a caller may hold this object)."""
+        for name, value in vars(CaptureReadStats(files=list(files))).items():
+            setattr(self, name, value)
+
 
 @dataclass
 class _Pending:
@@ -186,10 +191,11 @@ class CaptureReader:
         reading one must neither double the counts nor shift which frames the stride keeps. The
         reading pass counts into `self.stats`."""
         config = self.config
-        stats = CaptureReadStats(files=list(self.files))
         if decode:  # count into the caller's object (read_posed_frames hands one in), from zero
-            self.stats.__dict__.update(stats.__dict__)
             stats = self.stats
+            stats.reset(self.files)
+        else:
+            stats = CaptureReadStats(files=list(self.files))
         wait = int(seconds_to_ns(float(config.pose_wait_s)))
         pending: dict[int, _Pending] = {}
         order: list[int] = []  # heap of undecided colour stamps

@@ -82,7 +82,7 @@ def merge_drift_copies(object_map: ObjectMap, config: DriftMergeConfig) -> list[
         tree = box_first.kdtree()
         offset = translation_offset(later.points, tree, first.points, config.max_offset_m)
         shifted = later.points + offset
-        radius = max(config.radius_m, object_map.nn_radius(first.id, later.id))
+        radius = object_map.overlap_radius(first.id, later.id, config.radius_m)
         overlap = max(nn_ratio(shifted, tree, radius), nn_ratio(first.points, shifted, radius))
         if overlap > config.min_overlap_ratio:
             scored.append((overlap, first.id, later.id, offset))

@@ -194,12 +194,8 @@ class ObjectMap:
         except KeyError:
             raise KeyError(f"no object with id {object_id} in the map") from None
 
-    def voxel_size(self, points: np.ndarray) -> float:
-        """The voxel edge this map's method gives a cloud, metres."""
-        return self.policy.sample.voxel_size(points)
-
     def object_voxel_size(self, object_id: int) -> float:
-        """`voxel_size` of one of the map's objects, from its cached box."""
+        """The voxel edge (metres) this map's method gives one of its objects, from its cached box."""
         geo = self.geometry(object_id)
         return self.policy.sample.voxel_size(geo.points, (geo.lo, geo.hi))
 
@@ -213,10 +209,9 @@ class ObjectMap:
         """The nearest-neighbour radius between two of the map's objects, metres."""
         return float(self.policy.nn_radius(self.geometry(id_a).sqrt_diag, np.array([self.geometry(id_b).sqrt_diag]))[0])
 
-    def overlap_ratio(self, query_id: int, target_id: int, min_radius_m: float = 0.0) -> float:
-        """Fraction of `query_id`'s points within the nn radius (at least `min_radius_m`) of `target_id`'s points."""
-        radius = max(self.nn_radius(query_id, target_id), min_radius_m)
-        return ratio_to(self.get(query_id).points, self.geometry(target_id), radius)
+    def overlap_radius(self, id_a: int, id_b: int, min_radius_m: float = 0.0) -> float:
+        """The radius maintenance measures two objects' overlap at: their nn radius, at least `min_radius_m`."""
+        return max(self.nn_radius(id_a, id_b), min_radius_m)
 
     def near_pairs(self, min_radius_m: float = 0.0) -> list[tuple[int, int]]:
         """Pairs (a, b), a < b, whose boxes overlap once grown by their nn radius (at least `min_radius_m`)."""

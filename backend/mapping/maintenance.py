@@ -160,8 +160,9 @@ def denoise_objects(object_map: ObjectMap, config: MaintenanceConfig, memo: Opti
 
 
 def pair_overlap(object_map: ObjectMap, a: int, b: int, min_radius_m: float, threshold: float) -> float:
-    """max(overlap_ratio(a, b), overlap_ratio(b, a)) when it exceeds `threshold`, else a value at
-    most `threshold` (not always that max).
+    """The larger nn-ratio of the pair, each object's points against the other's at
+    `ObjectMap.overlap_radius`, when it exceeds `threshold`; else a value at most `threshold`
+    (not always that max).
 
     A direction whose ratio is at most `threshold`, or at most the ratio already measured the
     other way, cannot change the answer; `bounded_ratio` stops counting it as soon as that is
@@ -169,7 +170,7 @@ def pair_overlap(object_map: ObjectMap, a: int, b: int, min_radius_m: float, thr
     ways = []
     for query, target in ((a, b), (b, a)):
         points, geometry = object_map.get(query).points, object_map.geometry(target)
-        radius = max(object_map.nn_radius(query, target), min_radius_m)  # as ObjectMap.overlap_ratio
+        radius = object_map.overlap_radius(query, target, min_radius_m)
         inside = inside_grown_box(points, geometry, radius)
         ways.append((np.count_nonzero(inside) / len(points), points, geometry, radius, inside))
     best = 0.0

@@ -118,9 +118,7 @@ def _level_error_deg(capture, frame_step: int = 10) -> float:
         depth = np.asarray(frame.depth_m)
         v, u = np.nonzero(depth > 0)
         z = depth[v, u]
-        k = frame.intrinsics
-        camera = np.stack([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z], axis=1)[::20]
-        points.append(frame.T_map_camera.apply(camera))
+        points.append(frame.T_map_camera.apply(frame.intrinsics.backproject(u, v, z)[::20]))
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(points))).voxel_down_sample(0.02)
     o3d.utility.random.seed(0)
     errors = []

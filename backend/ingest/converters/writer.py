@@ -60,8 +60,9 @@ class ConvertConfig:
     intrinsics: tuple[float, float, float, float] | None = None
     """Override the camera intrinsics as (fx, fy, cx, cy) in pixels of the written images; None = the dataset's."""
     up: str = "auto"
-    """Which way is up in the dataset's world frame, written as the map's +z: "auto" (estimated from the
-    camera trajectory), "keep" (the dataset's frame as it is) or the axis that points up ("+x" ... "-z")."""
+    """Which way is up in the dataset's world frame, written as the map's +z: "auto" (from the camera
+    trajectory, refined by the largest level plane in the depth), "trajectory" (the trajectory alone),
+    "keep" (the dataset's frame as it is) or the axis that points up ("+x" ... "-z"); see gravity.py."""
 
     def validate(self) -> None:
         owner = type(self).__name__
@@ -315,8 +316,7 @@ def sample_world_points(index: DatasetIndex, max_frames: int = 20, pixel_step: i
         z = depth[v, u] / MM_PER_METRE
         u, v = u * pixel_step, v * pixel_step
         # Depth pixels are registered to colour; a resized colour keeps the depth's own grid.
-        camera = np.stack([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z], axis=1)
-        clouds.append(frame.T_world_camera.apply(camera))
+        clouds.append(frame.T_world_camera.apply(k.backproject(u, v, z)))
     return np.concatenate(clouds) if clouds else np.zeros((0, 3))
 
 

@@ -117,11 +117,11 @@ def test_literal_algorithm1_merges_far_objects_on_semantics_alone() -> None:
     assert len(m) == 1
 
 
-@pytest.mark.parametrize("cosine, expected_objects", [(-0.32, 2), (-0.28, 1)])
+@pytest.mark.parametrize("cosine, expected_objects", [(-0.72, 2), (-0.68, 1)])
 def test_threshold_just_below_and_above_delta_sim(cosine: float, expected_objects: int) -> None:
-    # One column of ten coincides: theta_spa = 0.1, theta = 0.1 + cos / 2 + 0.5 = 0.44 or 0.46.
+    # Three columns of ten coincide: theta_spa = 0.3, theta = 0.3 + cos / 2 + 0.5 = 0.44 or 0.46.
     m = ObjectMap()
-    m.integrate([local(grid(10, 10, x0=9), E1)], 0)
+    m.integrate([local(grid(10, 10, x0=7), E1)], 0)
     m.integrate([local(grid(10, 10), cos_embedding(cosine))], 1)
     assert len(m) == expected_objects
 
@@ -267,6 +267,20 @@ def test_an_object_touching_another_at_one_edge_stays_separate() -> None:
     literal_gate.integrate([local(support, E1)], 0)
     literal_gate.integrate([local(thin, E2)], 1)
     assert len(literal_gate) == 1
+
+
+def test_a_part_flush_with_a_larger_neighbour_stays_separate() -> None:
+    # A drawer front sharing 3 of its 20 columns with the panel around it: theta_spa = 0.15, below
+    # the gate of 0.2 that ConceptGraphs' sim_sum (overlap + cosine > 1.2) implies; 5 shared
+    # columns (0.25) merge it. Similar embeddings (cosine 0.6): semantics alone cannot keep them apart.
+    panel = grid(20, 10)
+    for shared, expected in ((3, 2), (5, 1)):
+        drawer = grid(20, 10, x0=20 - shared)
+        assert nn_ratio(drawer, panel, 0.0047) == pytest.approx(shared / 20)
+        m = ObjectMap()
+        m.integrate([local(panel, E1)], 0)
+        m.integrate([local(drawer, cos_embedding(0.6))], 1)
+        assert len(m) == expected, shared
 
 
 def test_global_clouds_are_capped_by_a_seeded_subset() -> None:

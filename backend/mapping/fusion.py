@@ -23,12 +23,21 @@ Two things in the paper do not agree, and this module follows Algorithm 1:
   mug on the desk) has a few percent of its points within delta_nn of its support, and
   theta = 0.5 + 0.03 > 0.45 then merges the first view of the desk into the floor; every later
   view of the desk overlaps that grown floor and follows it. The paper leaves the candidate
-  test open; we require theta_spa >= `min_overlap_ratio` (default 0.1). Measured on a 30 s
+  test open; we require theta_spa >= `min_overlap_ratio` (default 0.2). Measured on a 30 s
   capture of the synthetic office (stride 15, simulated providers, gate in place), candidate
   pairs of two different ground-truth instances had theta_spa <= 0.09 in 99% of cases; the first
-  views of desks, cabinets, keyboards and mice touched their supports at 0.001-0.10; with the
-  gate recall went from 0.35 to 0.54 there (the rest was depth range, see the pipeline) and no
-  object merged into its support. delta_sim = 0.45 is kept as the threshold on the sum.
+  views of desks, cabinets, keyboards and mice touched their supports at 0.001-0.10; with a
+  gate of 0.1 recall went from 0.35 to 0.54 there (the rest was depth range, see the pipeline)
+  and no object merged into its support. delta_sim = 0.45 is kept as the threshold on the sum.
+- The gate is 0.2 because the tail of that distribution is made of parts flush with a larger
+  neighbour: the drawer fronts of the office desk overlap the desk's front panel by 0.1-0.2 at
+  delta_nn, and whether they cleared a gate of 0.1 depended on how densely the desk was sampled
+  (on the 648-frame office lap both drawers merged into the desk once global clouds were not
+  capped). 0.2 is also the floor the ConceptGraphs rule has built in: its sim_sum,
+  overlap + cosine > 1.2 with cosine <= 1, never merges below an overlap of 0.2. On 108 s laps
+  of the three synthetic scenes (seed 7, 6 Hz, capped and uncapped clouds) recall with 0.2 was
+  never lower than with 0.1 and higher in three of six runs (the drawers, a kitchen handle), for
+  one more duplicate in two runs and one fewer in one.
 
 With detector labels (the YOLOX default; SAM and the simulated segmenter give none), a labelled
 local object is a candidate only for global objects without label votes or whose most frequent
@@ -82,8 +91,9 @@ class FusionConfig:
     """Add theta_sem to theta; False fuses on geometry alone (theta = theta_spa)."""
     require_overlap: bool = True
     """Only global objects with theta_spa > 0 and >= min_overlap_ratio are candidates (False: Algorithm 1 read literally)."""
-    min_overlap_ratio: float = 0.1
-    """Smallest theta_spa (share of the local points within delta_nn) that makes a global object a candidate."""
+    min_overlap_ratio: float = 0.2
+    """Smallest theta_spa (share of the local points within delta_nn) that makes a global object a candidate
+    (0.2: as the ConceptGraphs rule implies, see the module docstring)."""
     keep_detector_labels_apart: bool = True
     """A local object with a detector label is no candidate for a global object whose most frequent label differs."""
     max_points_per_object: int = 20000

@@ -16,6 +16,7 @@ from backend.perception.depth_segments import (
     DetectorSegmenterConfig,
     EdgeConfig,
     RgbdSegmentConfig,
+    SupportPlaneConfig,
     depth_edges,
     dominant_depth_mode,
     make_masks_exclusive,
@@ -150,15 +151,71 @@ def _box_before_wall():
     return _frame(rgb, depth)
 
 
+def _mug_on_table(radius=0.04, height=0.10):
+    """Z-depth of a mug (a closed cylinder standing at the origin) on a table (the plane z = 0),
+    seen from 0.6 m away and 0.5 m up; returns (depth, mug pixels, the world's up in the camera frame)."""
+    eye, target = np.array([0.0, -0.6, 0.5]), np.array([0.0, 0.0, 0.05])
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    R = np.stack([right, down, forward], axis=1)  # world from camera (x right, y down, z forward)
+    u, v = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1) @ R.T  # camera z = 1
+    dx, dy, dz = rays[..., 0], rays[..., 1], rays[..., 2]
+    t_table = np.where(dz < 0, -eye[2] / np.where(dz < 0, dz, -1.0), np.inf)
+    a = dx ** 2 + dy ** 2
+    b = 2 * (eye[0] * dx + eye[1] * dy)
+    c = eye[0] ** 2 + eye[1] ** 2 - radius ** 2
+    disc = b ** 2 - 4 * a * c
+    t_side = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    z_side = eye[2] + t_side * dz
+    t_side = np.where((z_side >= 0) & (z_side <= height), t_side, np.inf)
+    t_top = (height - eye[2]) / np.where(dz != 0, dz, 1e-12)
+    x_top, y_top = eye[0] + t_top * dx, eye[1] + t_top * dy
+    t_top = np.where((t_top > 0) & (x_top ** 2 + y_top ** 2 <= radius ** 2), t_top, np.inf)
+    t_mug = np.minimum(t_side, t_top)
+    depth = np.minimum(t_mug, t_table)
+    depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    return depth, t_mug <= t_table, R.T @ np.array([0.0, 0.0, 1.0])
+
+
 def test_refinement_keeps_the_box_not_the_wall():
     frame = _box_before_wall()
     edges = depth_edges(frame.depth_m, EdgeConfig(), K)
-    mask = refine_box(frame.depth_m, edges, (50, 30, 110, 90), K.fx, DepthRefineConfig())
+    mask = refine_box(frame.depth_m, edges, (50, 30, 110, 90), K, DepthRefineConfig())
     truth = frame.depth_m == 1.5
     assert mask is not None
     assert not (mask & ~truth).any()  # no wall pixel
     # The box's own border pixels sit on the depth edge; everything inside is kept.
     assert mask[41:79, 61:99].all()
+
+
+def test_refinement_cuts_the_table_out_of_a_mug_mask():
+    depth, mug, up = _mug_on_table()
+    edges = depth_edges(depth, EdgeConfig(), K)
+    ys, xs = np.nonzero(mug)
+    box = (xs.min() - 6, ys.min() - 6, xs.max() + 7, ys.max() + 7)  # a detector's loose box
+    uncut = refine_box(depth, edges, box, K, DepthRefineConfig(), up=None)
+    # No depth jump at the base and no trusted normals on so small an object: the table joins in.
+    assert (uncut & ~mug).sum() > (uncut & mug).sum()
+    mask = refine_box(depth, edges, box, K, DepthRefineConfig(), up)
+    assert not (mask & ~mug).any()
+    assert (mask & mug).sum() >= 0.7 * mug.sum()  # what is lost is the rim within the plane's tolerance
+    # The table is the only level plane: with "up" along the camera's axis nothing qualifies.
+    sideways = refine_box(depth, edges, box, K, DepthRefineConfig(), np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_array_equal(sideways, uncut)
+
+
+def test_support_cut_leaves_an_object_that_is_itself_the_plane():
+    depth, mug, up = _mug_on_table()
+    edges = depth_edges(depth, EdgeConfig(), K)
+    box = (20, 85, 50, 115)  # bare table, left of and in front of the mug
+    assert not mug[85:115, 20:50].any()
+    mask = refine_box(depth, edges, box, K, DepthRefineConfig(), up)
+    uncut = refine_box(depth, edges, box, K, DepthRefineConfig(support=SupportPlaneConfig(enabled=False)), up)
+    np.testing.assert_array_equal(mask, uncut)
+    assert mask[85:115, 20:50].mean() > 0.8
 
 
 def test_refinement_prefers_the_nearer_mode_and_gives_up_without_depth():
@@ -169,7 +226,7 @@ def test_refinement_prefers_the_nearer_mode_and_gives_up_without_depth():
     lo, hi = dominant_depth_mode(np.array([1.5] * 10 + [3.0] * 60), 0.05, 0.5)
     assert lo <= 3.0 < hi
     empty = np.zeros_like(frame.depth_m)
-    assert refine_box(empty, depth_edges(empty, EdgeConfig(), K), (50, 30, 110, 90), K.fx, DepthRefineConfig()) is None
+    assert refine_box(empty, depth_edges(empty, EdgeConfig(), K), (50, 30, 110, 90), K, DepthRefineConfig()) is None
 
 
 def _two_planes():

@@ -10,7 +10,7 @@ components of the non-edge pixels.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional, Protocol
 
 import cv2
@@ -19,6 +19,7 @@ import numpy as np
 from backend.ingest.frames import PosedFrame
 from backend.perception.base import Detection, Segmenter
 from backend.perception.yolox import BoxDetection, YoloxConfig
+from shared.camera import CameraIntrinsics
 
 
 @dataclass
@@ -46,6 +47,33 @@ class EdgeConfig:
 
 
 @dataclass
+class SupportPlaneConfig:
+    """When and how the support plane (the table under a mug) is cut out of a small object's mask."""
+
+    enabled: bool = True
+    """Cut the support plane out of small objects' masks."""
+    max_extent_m: float = 0.5
+    """Only boxes whose larger metric side (at the seed depth) is at most this, metres: larger
+    objects have trustworthy normals, and a table's box would lose its own top to the clutter on it."""
+    distance_m: float = 0.01
+    """Constant part of the plane's inlier distance, metres."""
+    distance_rel: float = 0.01
+    """Depth-proportional part of the inlier distance (consumer depth noise grows with z)."""
+    min_plane_fraction: float = 0.15
+    """The plane must hold at least this fraction of the mask's pixels to count as a support."""
+    max_seeds_on_plane: float = 0.3
+    """No cut when more than this fraction of the seed pixels are not above the plane (the object is the plane)."""
+    max_tilt_deg: float = 20.0
+    """A support is level: its normal within this many degrees of the map's up direction."""
+    max_planes: int = 3
+    """Planes tried, largest first, to find a level one."""
+    ransac_iterations: int = 200
+    """RANSAC iterations of Open3D's segment_plane."""
+    max_points: int = 4000
+    """The plane is fitted to at most about this many of the mask's pixels (a regular subset)."""
+
+
+@dataclass
 class DepthRefineConfig:
     """Turning a detector box into a mask: the depth-coherent region seeded at the box centre."""
 
@@ -65,6 +93,8 @@ class DepthRefineConfig:
     """Colour edges (Lab distance, see RgbdSegmentConfig) also bound the mask, e.g. a mug on a table; 0 disables."""
     edges: EdgeConfig = field(default_factory=EdgeConfig)
     """Surface-edge thresholds."""
+    support: SupportPlaneConfig = field(default_factory=SupportPlaneConfig)
+    """Cutting the surface a small object stands on out of its mask (see `cut_support_plane`)."""
 
 
 @dataclass
@@ -177,14 +207,17 @@ def refine_box(
     depth_m: np.ndarray,
     edges: np.ndarray,
     box_xyxy: tuple[float, float, float, float],
-    fx: float,
+    intrinsics: CameraIntrinsics,
     config: DepthRefineConfig,
+    up: Optional[np.ndarray] = None,
 ) -> Optional[np.ndarray]:
     """The mask of the object in a detector box, or None when depth cannot isolate it.
 
     Seeds are the central-window pixels whose depth falls in the window's dominant depth bin;
     the mask is the edge-free connected component (inside the box) holding most seeds, cut to a
-    depth band around the seed depth sized by the box's metric extent.
+    depth band around the seed depth sized by the box's metric extent; for a small object, the
+    plane it stands on is then cut out (`cut_support_plane`) when `up`, the map's up direction
+    in the camera frame, is given.
     """
     h, w = depth_m.shape
     x0, y0 = max(int(np.floor(box_xyxy[0])), 0), max(int(np.floor(box_xyxy[1])), 0)
@@ -201,7 +234,7 @@ def refine_box(
         return None
     mode_lo, mode_hi = dominant_depth_mode(seeds_z, config.depth_bin_m, config.near_mode_ratio)
     seed_depth = float(np.median(seeds_z[(seeds_z >= mode_lo) & (seeds_z < mode_hi)]))
-    metric_extent = max(bw, bh) * seed_depth / fx
+    metric_extent = max(bw, bh) * seed_depth / intrinsics.fx
     band = max(config.min_band_m, config.band_factor * metric_extent)
     inside = (~edges[y0:y1, x0:x1]) & (np.abs(z - seed_depth) <= band)
     n, labels = cv2.connectedComponents(inside.astype(np.uint8), connectivity=4)
@@ -212,12 +245,70 @@ def refine_box(
         return None
     best = np.bincount(seed_labels, minlength=n)[1:].argmax() + 1
     component = labels == best
+    if up is not None and config.support.enabled and metric_extent <= config.support.max_extent_m:
+        box_intrinsics = replace(intrinsics, cx=intrinsics.cx - x0, cy=intrinsics.cy - y0)
+        component = cut_support_plane(z, component, seed_mask & component, box_intrinsics, up, config.support)
     if component.sum() < config.min_mask_fraction * bw * bh:
         return None
     mask = np.zeros((h, w), dtype=bool)
     mask[y0:y1, x0:x1] = component
     return mask
 
+
+def cut_support_plane(
+    depth_m: np.ndarray,
+    component: np.ndarray,
+    seeds: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    up: np.ndarray,
+    config: SupportPlaneConfig,
+) -> np.ndarray:
+    """`component` without the level surface the object stands on, when that surface is in it.
+
+    A mug's box also shows the table top around its base, with no depth jump at the contact, and
+    a small object has no trusted normals to crease it off (their smoothing reaches the
+    silhouette's depth jump), so the table joins the mug's region. In 3D the table is a level
+    plane (normal within `max_tilt_deg` of `up`, the map's up direction in the camera frame) and
+    the mug's seeds lie above it: the plane's pixels are removed and the rest is kept, even where
+    the cut leaves it in pieces (a print, a handle). The largest planes are tried in turn, since a
+    mug's front also passes for a plane within the tolerance. Nothing changes when no level
+    plane holds `min_plane_fraction` of the region, or when the seeds are not above it (the
+    object is itself flat: a book seen from above). All arrays are one box's crop, and
+    `intrinsics` are shifted to it.
+    """
+    import open3d as o3d
+
+    vs, us = np.nonzero(component)
+    if len(vs) < 3:
+        return component
+    points = intrinsics.backproject(us, vs, depth_m[vs, us])
+    tolerance = config.distance_m + config.distance_rel * float(np.median(points[:, 2]))
+    fit = points[:: max(1, len(points) // config.max_points)]
+    level = np.cos(np.deg2rad(config.max_tilt_deg))
+    o3d.utility.random.seed(0)  # RANSAC samples: the same frame gives the same mask
+    for _ in range(config.max_planes):
+        if len(fit) < 3:
+            return component
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(fit))
+        plane, inliers = cloud.segment_plane(tolerance, 3, config.ransac_iterations)
+        normal, offset = np.asarray(plane[:3], dtype=np.float64), float(plane[3])
+        scale = float(np.linalg.norm(normal))
+        normal, offset = normal / scale, offset / scale
+        if abs(float(normal @ up)) >= level:
+            break
+        fit = np.delete(fit, inliers, axis=0)
+    else:
+        return component
+    height = (points @ normal + offset) * np.sign(normal @ up)  # metres above the plane
+    on_plane = np.abs(height) <= tolerance
+    seed_heights = height[seeds[vs, us]]
+    if on_plane.mean() < config.min_plane_fraction or seed_heights.size == 0:
+        return component
+    if np.mean(seed_heights > tolerance) < 1.0 - config.max_seeds_on_plane:
+        return component
+    rest = component.copy()
+    rest[vs[on_plane], us[on_plane]] = False
+    return rest
 
 def dominant_depth_mode(depths: np.ndarray, bin_m: float, near_ratio: float) -> tuple[float, float]:
     """The depth interval [lo, hi) of the mode that seeds a box's mask.
@@ -329,9 +420,10 @@ class DetectorSegmenter(Segmenter):
         box_edges = edges
         if self.config.refine.color_edge_lab > 0:
             box_edges = edges | color_edges(frame.rgb, self.config.refine.color_edge_lab)
+        up = frame.T_map_camera.matrix()[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the map is z up
         refined = []
         for box in self.detector.detect(frame.rgb):
-            mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics.fx, self.config.refine)
+            mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics, self.config.refine, up)
             if mask is not None:
                 refined.append((box, mask))
         if self.config.exclusive_masks:

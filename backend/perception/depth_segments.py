@@ -16,6 +16,7 @@ from typing import Optional, Protocol
 import cv2
 import numpy as np
 
+from backend.geometry import largest_level_plane
 from backend.ingest.frames import PosedFrame
 from backend.perception.base import Detection, Segmenter
 from backend.perception.yolox import BoxDetection, YoloxConfig
@@ -276,30 +277,16 @@ def cut_support_plane(
     object is itself flat: a book seen from above). All arrays are one box's crop, and
     `intrinsics` are shifted to it.
     """
-    import open3d as o3d
-
     vs, us = np.nonzero(component)
     if len(vs) < 3:
         return component
     points = intrinsics.backproject(us, vs, depth_m[vs, us])
     tolerance = config.distance_m + config.distance_rel * float(np.median(points[:, 2]))
     fit = points[:: max(1, len(points) // config.max_points)]
-    level = np.cos(np.deg2rad(config.max_tilt_deg))
-    o3d.utility.random.seed(0)  # RANSAC samples: the same frame gives the same mask
-    for _ in range(config.max_planes):
-        if len(fit) < 3:
-            return component
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(fit))
-        plane, inliers = cloud.segment_plane(tolerance, 3, config.ransac_iterations)
-        normal, offset = np.asarray(plane[:3], dtype=np.float64), float(plane[3])
-        scale = float(np.linalg.norm(normal))
-        normal, offset = normal / scale, offset / scale
-        if abs(float(normal @ up)) >= level:
-            break
-        fit = np.delete(fit, inliers, axis=0)
-    else:
+    plane = largest_level_plane(fit, up, tolerance, config.max_tilt_deg, config.max_planes, config.ransac_iterations)
+    if plane is None:
         return component
-    height = (points @ normal + offset) * np.sign(normal @ up)  # metres above the plane
+    height = plane.height(points)  # metres above the plane
     on_plane = np.abs(height) <= tolerance
     seed_heights = height[seeds[vs, us]]
     if on_plane.mean() < config.min_plane_fraction or seed_heights.size == 0:
@@ -309,6 +296,7 @@ def cut_support_plane(
     rest = component.copy()
     rest[vs[on_plane], us[on_plane]] = False
     return rest
+
 
 def dominant_depth_mode(depths: np.ndarray, bin_m: float, near_ratio: float) -> tuple[float, float]:
     """The depth interval [lo, hi) of the mode that seeds a box's mask.

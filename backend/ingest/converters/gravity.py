@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from backend.geometry import largest_level_plane
 from shared.se3 import Pose
 
 UP_CHOICES = ("auto", "trajectory", "keep", "+x", "-x", "+y", "-y", "+z", "-z")
@@ -124,26 +125,13 @@ def estimate_up(rotations: Sequence[Rotation]) -> tuple[np.ndarray, str]:
 def level_plane_normal(points: np.ndarray, up: np.ndarray) -> np.ndarray | None:
     """The normal (signed like `up`) of the largest plane in `points` (world frame, N x 3) within
     PLANE_SEARCH_DEG of `up` and holding MIN_PLANE_SHARE of them, or None."""
-    import open3d as o3d
-
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    total = len(cloud.points)
-    o3d.utility.random.seed(0)  # RANSAC samples: the same capture gives the same rotation
-    for _ in range(MAX_PLANES):
-        if len(cloud.points) < max(3, MIN_PLANE_SHARE * total):
-            return None
-        (a, b, c, _), inliers = cloud.segment_plane(PLANE_DISTANCE_M, 3, 1000)
-        normal = np.array([a, b, c]) / np.linalg.norm([a, b, c])
-        normal = normal if normal @ up >= 0 else -normal
-        if len(inliers) < MIN_PLANE_SHARE * total:
-            return None  # planes come largest first: the rest are smaller still
-        if np.degrees(np.arccos(np.clip(normal @ up, -1.0, 1.0))) <= PLANE_SEARCH_DEG:
-            # RANSAC's normal comes from three points; a least-squares fit to all inliers is steadier.
-            plane = np.asarray(cloud.points)[inliers]
-            fitted = np.linalg.svd(plane - plane.mean(axis=0), full_matrices=False)[2][2]
-            return fitted if fitted @ up >= 0 else -fitted
-        cloud = cloud.select_by_index(inliers, invert=True)
-    return None
+    plane = largest_level_plane(points, up, PLANE_DISTANCE_M, PLANE_SEARCH_DEG, MAX_PLANES, 1000,
+                                min_inliers=MIN_PLANE_SHARE * len(points))
+    if plane is None:
+        return None
+    # RANSAC's normal comes from three points; a least-squares fit to all inliers is steadier.
+    fitted = np.linalg.svd(plane.inliers - plane.inliers.mean(axis=0), full_matrices=False)[2][2]
+    return fitted if fitted @ up >= 0 else -fitted
 
 
 def align_up(choice: str, rotations: Sequence[Rotation],

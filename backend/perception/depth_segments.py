@@ -69,7 +69,9 @@ class SupportPlaneConfig:
     max_planes: int = 3
     """Planes tried, largest first, to find a level one."""
     ransac_iterations: int = 200
-    """RANSAC iterations of Open3D's segment_plane."""
+    """RANSAC iterations of the plane search (backend/geometry.py)."""
+    seed: int = 0
+    """Seed of the plane search's RANSAC draws (the same frame gives the same cut)."""
     max_points: int = 4000
     """The plane is fitted to at most about this many of the mask's pixels (a regular subset)."""
 
@@ -283,7 +285,8 @@ def cut_support_plane(
     points = intrinsics.backproject(us, vs, depth_m[vs, us])
     tolerance = config.distance_m + config.distance_rel * float(np.median(points[:, 2]))
     fit = points[:: max(1, len(points) // config.max_points)]
-    plane = largest_level_plane(fit, up, tolerance, config.max_tilt_deg, config.max_planes, config.ransac_iterations)
+    plane = largest_level_plane(fit, up, tolerance, config.max_tilt_deg, config.max_planes, config.ransac_iterations,
+                                seed=config.seed)
     if plane is None:
         return component
     height = plane.height(points)  # metres above the plane

@@ -26,7 +26,7 @@ to the mean image-up with its component along the common x axis removed; that ke
 trajectory's mean pitch as an error, and the note says so.
 
 A camera held with a steady roll tilts that estimate by the roll. "auto" then fits planes
-(Open3D RANSAC) to depth points of a sample of frames and takes the normal of the largest plane
+(seeded RANSAC, backend/geometry.py) to depth points of a sample of frames and takes the normal of the largest plane
 within `PLANE_SEARCH_DEG` of the trajectory's up (indoors: a floor, a worktop, a table top),
 provided it holds at least `MIN_PLANE_SHARE` of the points; otherwise the trajectory's estimate
 stands. Measured on the 200 frames of 7-Scenes redkitchen: the trajectory's estimate lies 5

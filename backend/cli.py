@@ -155,6 +155,28 @@ def live_command(args: Sequence[str]) -> int:
     return 0
 
 
+def eval_command(args: Sequence[str]) -> int:
+    """`rag3dsg eval RUN --gt FILE [--out FILE.json] [--score.FIELD VALUE ...]`: print and save the scores."""
+    from backend.eval.scoring import EvalConfig, run_eval
+
+    args = list(args)
+    if args and not args[0].startswith("-"):  # `rag3dsg eval RUN ...`
+        args = ["--run", args[0], *args[1:]]
+    config = parse_cli(EvalConfig, args, prog="rag3dsg eval",
+                       description="Score a build run's scene graph against ground truth (world.json or a YAML file).")
+    score, out = run_eval(config)
+    print(f"{config.run} against {config.gt}: {score.summary()}\n")
+    print(score.markdown())
+    for node in score.oversize:
+        print(f"  oversize: node {node['id']} {node['caption']!r}, {node['longest_side_m']:.2f} m")
+    for miss in score.missed_relations[:10]:
+        print(f"  missed relation: {miss['text']}")
+    if len(score.missed_relations) > 10:
+        print(f"  ... and {len(score.missed_relations) - 10} more missed relations (see the JSON)")
+    print(f"\nwrote {out}")
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "sim": (sim_command, "render a synthetic world's sensor streams and ground truth to a directory"),
     "convert": (convert_command, "convert 7-Scenes, TUM RGB-D, Replica or ScanNet data into a capture"),
@@ -162,6 +184,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
+    "eval": (eval_command, "score a build run's scene graph against ground truth (world.json or a hand-checked YAML file)"),
 }
 
 

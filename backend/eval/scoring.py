@@ -1,0 +1,400 @@
+"""Score a built scene graph (a `rag3dsg build` run directory) against ground truth.
+
+One scorer for both kinds of ground truth (`backend.eval.ground_truth.GroundTruth`: the
+synthetic world.json or a hand-checked YAML file). The rules:
+
+Matching. Each node's fused points (objects.npz, same ids as the graph's nodes) are assigned
+to the ground-truth boxes: oriented by yaw, every face grown by `box_margin_m`; a point inside
+several boxes goes to the smallest (grown) box, ties to the lower id; a point inside none is
+assigned to nothing but still counts. The node matches the object holding the most of its
+points when that share of *all* its points is >= `min_purity`; otherwise (or with no points)
+it is unmatched. Structural objects (floor, walls) take part in matching.
+
+Nodes. Foreground nodes are those not marked is_background. A caption is an abstention
+(unnamed) when its canonical name (backend.semantics.lexicon) is empty or one of
+`abstentions` ("object", "unknown", "invalid"); a name is broad when it is an abstention or one
+of `broad_names` ("furniture", "container", "thing", "item"). A node is correct when it is a
+foreground node matched to a non-structural object and its caption names that object strictly:
+not broad (unless it is the category itself, word for word: "storage box", whose canonical name
+is the broad "container"), and its canonical name equals the canonical name of the category or of a listed
+synonym (or its normalised text equals one of them), or the category is one of its broader
+names in the lexicon (a "mug" names a "cup"; a "cup" names a "mug" only when "cup" is a listed
+synonym; "table" names a desk only when listed). This is stricter than `names_category`, which
+lets any broader name count. `lenient_precision` reports that rule for comparison.
+
+- node_precision = correct / foreground nodes (abstentions count as not correct);
+- named_precision = correct / foreground nodes with a name (not an abstention);
+- in scope for recall: non-structural objects; with `coco_only` and a file that records COCO
+  classes (`coco_known`), only those with a COCO class; where `frames_visible` is known, only
+  those seen in >= `min_frames_visible` frames. recall = share of those matched by at least one
+  correct node; mapped_recall = share matched by any node (background ones included);
+- nodes_per_object = foreground nodes matched to non-structural objects (in scope or not) /
+  the number of distinct objects they match;
+- oversize: foreground nodes whose longest graph extent exceeds `oversize_m`, unless matched to
+  a structural object or to one whose category is (or is narrower than) a `large_categories`
+  name;
+- relation precision: of the edges whose two ends match different objects, the share whose
+  relation the ground truth records for that ordered pair ("near" is also correct where it
+  records any relation between the two, either way). Relation recall: of the ground-truth
+  relations whose two objects are each matched by some node, the share with an edge of the same
+  relation in the same direction between nodes matched to them; the misses are listed;
+- per category (objects in scope): count, recalled, mapped, foreground nodes matched, correct.
+
+Undefined ratios (nothing to divide by) are nan here and null in `to_dict`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from backend.eval.ground_truth import GroundTruth, GroundTruthObject
+from backend.semantics.lexicon import canonical, generic_of, normalize, names_category
+
+
+@dataclass
+class ScoreConfig:
+    """How nodes are matched to ground-truth objects and judged."""
+
+    box_margin_m: float = 0.05
+    """Every face of a ground-truth box is moved out by this much (metres) before points are assigned."""
+    min_purity: float = 0.5
+    """A node matches the object holding the most of its points only when that share is at least this."""
+    min_frames_visible: int = 10
+    """Objects seen in fewer capture frames are out of recall's scope (when the file records frames_visible)."""
+    coco_only: bool = True
+    """Recall counts only objects with a COCO class (when the ground truth records COCO classes)."""
+    oversize_m: float = 2.5
+    """A foreground node whose longest box side exceeds this (metres) is listed as oversize ..."""
+    large_categories: list[str] = field(default_factory=lambda: ["wall", "floor", "counter", "table"])
+    """... unless it matches a structural object or one of these categories (or a narrower one)."""
+    abstentions: list[str] = field(default_factory=lambda: ["object", "unknown", "invalid"])
+    """Captions that name nothing (the empty caption too): foreground nodes with them are unnamed."""
+    broad_names: list[str] = field(default_factory=lambda: ["furniture", "container", "thing", "item"])
+    """Names too broad to count as naming any object (abstentions never count either)."""
+
+
+@dataclass
+class NodeScore:
+    """One node of the graph, as the scorer saw it."""
+
+    id: int
+    caption: str
+    canonical: str
+    is_background: bool
+    n_points: int
+    gt_id: Optional[int]
+    """The matched ground-truth object, or None."""
+    gt_category: Optional[str]
+    purity: float
+    """Share of the node's points inside the best object's box (0 with no points)."""
+    named: bool
+    correct: bool
+    lenient_correct: bool
+    """Correct under the lenient rule (`names_category`: broader names count)."""
+    longest_side_m: float
+
+
+@dataclass
+class CategoryRow:
+    """One ground-truth category in recall's scope."""
+
+    category: str
+    count: int
+    recalled: int
+    mapped: int
+    nodes_matched: int
+    correct_nodes: int
+
+
+@dataclass
+class GraphScore:
+    """Everything `score_run` measures (see the module docs for the rules)."""
+
+    run: str
+    ground_truth: str
+    config: dict
+    nodes: int
+    foreground_nodes: int
+    unnamed_nodes: int
+    matched_foreground_nodes: int
+    correct_nodes: int
+    node_precision: float
+    named_precision: float
+    lenient_precision: float
+    gt_in_scope: int
+    recalled: int
+    recall: float
+    mapped: int
+    mapped_recall: float
+    nodes_per_object: float
+    oversize: list[dict]
+    edges: int
+    scored_edges: int
+    correct_edges: int
+    relation_precision: float
+    gt_relations_scored: int
+    gt_relations_found: int
+    relation_recall: float
+    missed_relations: list[dict]
+    categories: list[CategoryRow]
+    node_scores: list[NodeScore]
+
+    def summary(self) -> str:
+        """One paragraph of the headline figures."""
+        return (
+            f"strict node precision {_fmt(self.node_precision)} ({self.correct_nodes}/{self.foreground_nodes} foreground "
+            f"nodes; named {_fmt(self.named_precision)} with {self.unnamed_nodes} unnamed; lenient {_fmt(self.lenient_precision)}), "
+            f"recall {_fmt(self.recall)} ({self.recalled}/{self.gt_in_scope} in scope; mapped {_fmt(self.mapped_recall)}), "
+            f"{_fmt(self.nodes_per_object, 2)} nodes per object, {len(self.oversize)} oversize, "
+            f"relations: precision {_fmt(self.relation_precision)} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges), "
+            f"recall {_fmt(self.relation_recall)} ({self.gt_relations_found}/{self.gt_relations_scored})"
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-ready: nan becomes null."""
+        return _nan_to_none(asdict(self))
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        return path
+
+    def markdown(self) -> str:
+        """The per-category table (with a totals row) as GitHub markdown."""
+        lines = ["| category | in scope | recalled | mapped | nodes matched | correct nodes |",
+                 "|---|---:|---:|---:|---:|---:|"]
+        for row in self.categories:
+            lines.append(f"| {row.category} | {row.count} | {row.recalled} | {row.mapped} | {row.nodes_matched} | {row.correct_nodes} |")
+        total = [sum(getattr(r, k) for r in self.categories) for k in ("count", "recalled", "mapped", "nodes_matched", "correct_nodes")]
+        lines.append("| **all** | " + " | ".join(str(t) for t in total) + " |")
+        return "\n".join(lines)
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def _ratio(num: int, den: int) -> float:
+    return num / den if den else float("nan")
+
+
+def _nan_to_none(value):
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_nan_to_none(v) for v in value]
+    return value
+
+
+# Matching -------------------------------------------------------------------------------
+
+def assign_points(points: np.ndarray, gt: GroundTruth, margin: float) -> np.ndarray:
+    """Per point, the id of the smallest grown box holding it, or -1 (see the module docs)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    assigned = np.full(len(points), -1, dtype=np.int64)
+    for obj in sorted(gt.objects, key=lambda o: (o.grown_volume(margin), o.id)):
+        free = assigned == -1
+        if not free.any():
+            break
+        inside = obj.contains(points[free], margin)
+        idx = np.flatnonzero(free)[inside]
+        assigned[idx] = obj.id
+    return assigned
+
+
+def match_points(points: np.ndarray, gt: GroundTruth, config: ScoreConfig) -> tuple[Optional[int], float]:
+    """(matched object id or None, share of the points in the best object's box)."""
+    if len(points) == 0:
+        return None, 0.0
+    assigned = assign_points(points, gt, config.box_margin_m)
+    counts = Counter(int(i) for i in assigned if i >= 0)
+    if not counts:
+        return None, 0.0
+    volume = {o.id: o.grown_volume(config.box_margin_m) for o in gt.objects}
+    best = min(counts, key=lambda i: (-counts[i], volume[i], i))
+    purity = counts[best] / len(points)
+    return (best if purity >= config.min_purity else None), purity
+
+
+# Naming ---------------------------------------------------------------------------------
+
+def is_abstention(caption: str, config: ScoreConfig) -> bool:
+    """Whether the caption names nothing ("object", "unknown", "invalid", "")."""
+    name = canonical(caption)
+    return name == "" or name in {canonical(a) for a in config.abstentions} or normalize(caption) in config.abstentions
+
+
+def is_broad(caption: str, config: ScoreConfig) -> bool:
+    """An abstention or a name too broad to count ("furniture", "container", ...)."""
+    return is_abstention(caption, config) or canonical(caption) in {canonical(b) for b in config.broad_names} \
+        or normalize(caption) in config.broad_names
+
+
+def names_strictly(caption: str, obj: GroundTruthObject, config: ScoreConfig) -> bool:
+    """The strict naming rule of the module docs."""
+    name, text = canonical(caption), normalize(caption)
+    exact = text == normalize(obj.category) and text not in {*config.abstentions, *config.broad_names}
+    if is_broad(caption, config) and not exact:  # "box" -> container is broad, the category "storage box" is not
+        return False
+    allowed = obj.names()
+    if name in {canonical(n) for n in allowed} or text in {normalize(n) for n in allowed}:
+        return True
+    return canonical(obj.category) in generic_of(caption)
+
+
+def _is_large(obj: GroundTruthObject, config: ScoreConfig) -> bool:
+    large = {canonical(n) for n in config.large_categories}
+    return obj.structural or canonical(obj.category) in large or bool(large & set(generic_of(obj.category)))
+
+
+# Scoring --------------------------------------------------------------------------------
+
+def in_scope(obj: GroundTruthObject, gt: GroundTruth, config: ScoreConfig) -> bool:
+    """Whether an object counts toward recall (see the module docs)."""
+    if obj.structural:
+        return False
+    if config.coco_only and gt.coco_known and obj.coco is None:
+        return False
+    return obj.frames_visible is None or obj.frames_visible >= config.min_frames_visible
+
+
+def load_run(run_dir: str | Path):
+    """(SceneGraph, {object id: N x 3 points}) of a build run; FileNotFoundError / ValueError for bad runs."""
+    from backend.export.objects import load_objects
+    from backend.graph.scene_graph import SceneGraph
+
+    run_dir = Path(run_dir)
+    for name in ("graph.json", "objects.json", "objects.npz"):
+        if not (run_dir / name).is_file():
+            raise FileNotFoundError(f"{run_dir / name}: no such file (is {run_dir} the output of `rag3dsg build`?)")
+    try:
+        graph = SceneGraph.load(run_dir / "graph.json")
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{run_dir / 'graph.json'}: not a readable scene graph: {exc!r}") from exc
+    try:
+        objects = load_objects(run_dir)
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{run_dir / 'objects.json'}: not a readable object list: {exc!r}") from exc
+    return graph, {o.id: np.asarray(o.points, dtype=float) for o in objects}
+
+
+def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig] = None) -> GraphScore:
+    """Score the run's graph.json and fused objects against `gt` (rules in the module docs)."""
+    config = config or ScoreConfig()
+    graph, points = load_run(run_dir)
+    objects = {o.id: o for o in gt.objects}
+
+    scores: list[NodeScore] = []
+    for node in graph.nodes:
+        pts = points.get(node.id, np.zeros((0, 3)))
+        gt_id, purity = match_points(pts, gt, config)
+        obj = objects.get(gt_id) if gt_id is not None else None
+        foreground = not node.is_background
+        countable = foreground and obj is not None and not obj.structural
+        scores.append(NodeScore(
+            id=node.id, caption=node.caption, canonical=canonical(node.caption), is_background=node.is_background,
+            n_points=len(pts), gt_id=gt_id, gt_category=obj.category if obj else None, purity=float(purity),
+            named=not is_abstention(node.caption, config),
+            correct=countable and names_strictly(node.caption, obj, config),
+            lenient_correct=countable and not is_abstention(node.caption, config) and any(
+                names_category(node.caption, n) for n in obj.names()),
+            longest_side_m=float(max(node.extent)) if node.extent else 0.0,
+        ))
+    fg = [s for s in scores if not s.is_background]
+    correct = [s for s in fg if s.correct]
+    named = [s for s in fg if s.named]
+
+    scope = [o for o in gt.objects if in_scope(o, gt, config)]
+    recalled_ids = {s.gt_id for s in correct}
+    mapped_ids = {s.gt_id for s in scores if s.gt_id is not None}
+    on_objects = [s for s in fg if s.gt_id is not None and not objects[s.gt_id].structural]
+
+    oversize = [
+        {"id": s.id, "caption": s.caption, "longest_side_m": s.longest_side_m, "gt_id": s.gt_id, "gt_category": s.gt_category}
+        for s in fg if s.longest_side_m > config.oversize_m and not (s.gt_id is not None and _is_large(objects[s.gt_id], config))
+    ]
+
+    match = {s.id: s.gt_id for s in scores}
+    gt_rel: dict[tuple[int, int], set[str]] = {}
+    for r in gt.relations:
+        gt_rel.setdefault((r.subject, r.object), set()).add(r.relation)
+    scored_edges = correct_edges = 0
+    found_edges: set[tuple[int, str, int]] = set()
+    for edge in graph.edges:
+        a, b = match.get(edge.source), match.get(edge.target)
+        if a is None or b is None or a == b:
+            continue
+        scored_edges += 1
+        found_edges.add((a, edge.relation, b))
+        forward = gt_rel.get((a, b), set())
+        if edge.relation in forward or (edge.relation == "near" and (forward or gt_rel.get((b, a)))):
+            correct_edges += 1
+    scored_relations = [r for r in gt.relations if r.subject in mapped_ids and r.object in mapped_ids]
+    missed = [
+        {"subject": r.subject, "relation": r.relation, "object": r.object,
+         "text": f"{objects[r.subject].category} ({r.subject}) {r.relation} {objects[r.object].category} ({r.object})"}
+        for r in scored_relations if (r.subject, r.relation, r.object) not in found_edges
+    ]
+
+    rows = []
+    for category in sorted({o.category for o in scope}):
+        members = [o for o in scope if o.category == category]
+        ids = {o.id for o in members}
+        rows.append(CategoryRow(
+            category=category, count=len(members), recalled=len(ids & recalled_ids), mapped=len(ids & mapped_ids),
+            nodes_matched=sum(1 for s in fg if s.gt_id in ids), correct_nodes=sum(1 for s in correct if s.gt_id in ids),
+        ))
+
+    recalled = sum(1 for o in scope if o.id in recalled_ids)
+    mapped = sum(1 for o in scope if o.id in mapped_ids)
+    distinct = len({s.gt_id for s in on_objects})
+    return GraphScore(
+        run=str(run_dir), ground_truth=gt.source, config=asdict(config),
+        nodes=len(scores), foreground_nodes=len(fg), unnamed_nodes=len(fg) - len(named),
+        matched_foreground_nodes=sum(1 for s in fg if s.gt_id is not None), correct_nodes=len(correct),
+        node_precision=_ratio(len(correct), len(fg)), named_precision=_ratio(len(correct), len(named)),
+        lenient_precision=_ratio(sum(1 for s in fg if s.lenient_correct), len(fg)),
+        gt_in_scope=len(scope), recalled=recalled, recall=_ratio(recalled, len(scope)),
+        mapped=mapped, mapped_recall=_ratio(mapped, len(scope)),
+        nodes_per_object=_ratio(len(on_objects), distinct), oversize=oversize,
+        edges=len(graph.edges), scored_edges=scored_edges, correct_edges=correct_edges,
+        relation_precision=_ratio(correct_edges, scored_edges),
+        gt_relations_scored=len(scored_relations), gt_relations_found=len(scored_relations) - len(missed),
+        relation_recall=_ratio(len(scored_relations) - len(missed), len(scored_relations)), missed_relations=missed,
+        categories=rows, node_scores=scores,
+    )
+
+
+# The command ----------------------------------------------------------------------------
+
+@dataclass
+class EvalConfig:
+    """`rag3dsg eval RUN --gt FILE`: score a build run against ground truth."""
+
+    run: Path = Path("runs/build")
+    """The run directory of `rag3dsg build` (graph.json, objects.json, objects.npz)."""
+    gt: Optional[Path] = None
+    """Required. Ground truth: a synthetic world.json or a hand-checked YAML file (backend/eval/ground_truth.py)."""
+    out: Optional[Path] = None
+    """Where to write the scores as JSON (default RUN/eval.json)."""
+    score: ScoreConfig = field(default_factory=ScoreConfig)
+    """The matching and naming rules."""
+
+
+def run_eval(config: EvalConfig) -> tuple[GraphScore, Path]:
+    """Load the ground truth, score the run, write the JSON; (score, path written)."""
+    if config.gt is None:
+        raise ValueError("no ground truth given: pass --gt FILE (a world.json or a ground-truth YAML file)")
+    gt = GroundTruth.load(config.gt)
+    score = score_run(config.run, gt, config.score)
+    out = config.out if config.out is not None else Path(config.run) / "eval.json"
+    return score, score.save(out)

@@ -48,7 +48,7 @@ def test_the_box_matching_the_mask_names_it_not_the_more_confident_one_around_it
     assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 41, 36, 55, 54))) == "cup"
     assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 12, 32, 90, 90))) == "dining table"
     # A mask overlapping nothing well enough: no caption from a box.
-    assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 0, 0, 8, 8))) == "object"
+    assert captioner.caption(ImageQuery(rgb, mask=_box_mask((100, 100), 0, 0, 8, 8))) == "unknown"
     with pytest.raises(ValueError, match="mask is empty"):
         captioner.caption(ImageQuery(rgb, mask=np.zeros((100, 100), bool)))
 
@@ -59,8 +59,8 @@ def test_without_a_mask_the_most_confident_box_at_the_centre_names_it():
     cup_first = FixedBoxDetector([("cup", 0.8, (40, 40, 60, 60)), ("dining table", 0.7, (0, 0, 100, 100))])
     assert DetectorCaptioner(NO_BORDER, detector=cup_first).caption(ImageQuery(rgb)) == "cup"
     off_centre = FixedBoxDetector([("cup", 0.8, (0, 0, 20, 20))])
-    assert DetectorCaptioner(NO_BORDER, detector=off_centre).caption(ImageQuery(rgb)) == "object"
-    assert DetectorCaptioner(NO_BORDER, detector=FixedBoxDetector([])).caption(ImageQuery(rgb)) == "object"
+    assert DetectorCaptioner(NO_BORDER, detector=off_centre).caption(ImageQuery(rgb)) == "unknown"
+    assert DetectorCaptioner(NO_BORDER, detector=FixedBoxDetector([])).caption(ImageQuery(rgb)) == "unknown"
 
 
 def test_context_is_ignored_and_config_is_checked():
@@ -139,3 +139,33 @@ def test_small_images_get_a_grey_border_and_boxes_come_back_in_image_coordinates
     big = np.full((480, 640, 3), 200, np.uint8)
     captioner.choose(ImageQuery(big))
     assert detector.seen.shape == big.shape  # whole frames are left as they are
+
+
+def test_a_crop_cut_from_a_detection_is_named_by_it_without_detecting_again():
+    detector = FixedBoxDetector([])
+    captioner = DetectorCaptioner(NO_BORDER, detector=detector)
+    crop = ImageQuery(np.zeros((40, 40, 3), np.uint8), mask=np.ones((40, 40), bool), detector_label="chair", detector_score=0.7)
+    assert captioner.caption(crop) == "chair"
+    assert detector.calls == 0
+    # The switch off: the crop is detected again, finds nothing and abstains.
+    redetect = DetectorCaptioner(DetectorCaptionerConfig(border_fraction=0, use_detector_label=False), detector=detector)
+    assert redetect.caption(crop) == "unknown" and detector.calls == 1
+
+
+def test_a_composite_keeps_its_crops_detection_and_a_reshot_has_none():
+    from backend.semantics.rag import composite_query
+
+    crop = ImageQuery(np.zeros((40, 40, 3), np.uint8), detector_label="cup", detector_score=0.6)
+    reshot = ImageQuery(np.zeros((50, 50, 3), np.uint8), kind="reshot")
+    joined = composite_query(reshot, crop, 32)
+    assert (joined.detector_label, joined.detector_score) == ("cup", 0.6)
+    centre_cup = FixedBoxDetector([("cup", 0.9, (10, 10, 40, 40))])
+    assert DetectorCaptioner(NO_BORDER, detector=centre_cup).caption(reshot) == "unknown"
+    assert centre_cup.calls == 0
+    renders_too = DetectorCaptioner(DetectorCaptionerConfig(border_fraction=0, detect_in_renders=True), detector=centre_cup)
+    assert renders_too.caption(reshot) == "cup"
+
+
+def test_the_no_detection_answer_must_be_an_abstention():
+    with pytest.raises(ValueError, match="abstention"):
+        DetectorCaptionerConfig(no_detection_caption="chair")

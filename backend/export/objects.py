@@ -2,7 +2,7 @@
 
     objects.json   one entry per object: id, n_points, n_observations, center, extent (axis-aligned,
                    map frame), labels with counts, first/last frame, its crops (frame, stamp, box,
-                   confidence, view direction, image, mask and instance files) and, for simulated captures, the
+                   confidence, view direction, the detector's label, image, mask and instance files) and, for simulated captures, the
                    ground-truth votes; plus the run's provenance
     objects.npz    points_<id> (N x 3 float64), colors_<id> (N x 3 float32), embeddings (K x D, row per object)
     crops/<id>_<k>.png   the kept crops, best first, with <id>_<k>_mask.png (the segment, 0/255) and,
@@ -45,7 +45,7 @@ def save_objects(objects: Sequence[MapObject], out: Path, provenance: dict) -> P
             crops.append({
                 "frame_index": crop.frame_index, "stamp_ns": crop.stamp_ns, "box_xyxy": list(map(int, crop.box_xyxy)),
                 "confidence": float(crop.confidence), "view_direction": np.asarray(crop.view_direction, float).tolist(),
-                "image": image_file, "mask": mask_file, "instance": instance_file,
+                "image": image_file, "mask": mask_file, "instance": instance_file, "label": crop.label,
             })
         entries.append({
             "id": obj.id, "n_points": int(len(obj.points)), "n_observations": int(obj.n_observations),
@@ -89,7 +89,7 @@ def load_objects(run_dir: Path) -> list[MapObject]:
             if c.get("instance"):
                 instance = cv2.imread(str(run_dir / c["instance"]), cv2.IMREAD_UNCHANGED)
             crops.append(Crop(c["frame_index"], c["stamp_ns"], tuple(c["box_xyxy"]), c["confidence"],
-                              np.array(c["view_direction"]), image, mask, instance))
+                              np.array(c["view_direction"]), image, mask, instance, c.get("label")))
         objects.append(MapObject(
             id=entry["id"], points=arrays[f"points_{entry['id']}"], colors=arrays[f"colors_{entry['id']}"],
             embedding=embeddings[entry["id"]], n_observations=entry["n_observations"], crops=crops,

@@ -165,7 +165,7 @@ def _crop(frame: PosedFrame, det: Detection, centroid: np.ndarray, config: Local
         mask = det.mask[box[1] : box[3], box[0] : box[2]].copy()
         if frame.instance is not None:
             instance = frame.instance[box[1] : box[3], box[0] : box[2]].copy()
-    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask, instance)
+    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask, instance, det.label)
 
 
 def extract_local_objects(

@@ -26,6 +26,9 @@ class Crop:
     """The segment's mask within the crop (H x W bool), or None."""
     instance: Optional[np.ndarray] = None
     """Simulation only: the ground-truth instance ids under the crop (H x W uint16), else None."""
+    label: Optional[str] = None
+    """The class the segmenter's detector gave this segment (its score is `confidence`), or None
+    for a class-agnostic segment."""
 
 
 @dataclass

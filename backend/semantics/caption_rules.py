@@ -2,7 +2,7 @@
 
 `RuleCaptionMerger` ("rules") turns the consensus crop captions and the re-shot caption into one
 caption, as the paper's LLM prompt does, without a model. Captions that are INVALID_CAPTION or
-name nothing (empty after normalisation) are dropped first; the re-shot caption counts as one
+name nothing (abstentions such as "object" or "unknown", `lexicon.is_abstention`) are dropped first; the re-shot caption counts as one
 caption among the others. With every caption parsed by `backend.semantics.lexicon`:
 
 1. Part-whole: the answer is a name W among the captions such that every caption names W, a
@@ -101,7 +101,8 @@ class RuleCaptionMerger(CaptionMerger):
         if isinstance(captions, str):
             raise ValueError(f"captions must be a list of strings, got the string {captions!r}")
         texts = list(captions) + ([] if reshot_caption is None else [reshot_caption])
-        phrases = [p for p in (self.lexicon.parse(t) for t in texts) if p.canonical and p.text != INVALID_CAPTION]
+        phrases = [self.lexicon.parse(t) for t in texts if t != INVALID_CAPTION and not self.lexicon.is_abstention(t)]
+        phrases = [p for p in phrases if p.canonical]
         if not phrases:
             return MergeDecision(INVALID_CAPTION, (RULE_NO_CAPTIONS,), f"no usable caption among {texts!r}")
         resolution = self._resolve(phrases)

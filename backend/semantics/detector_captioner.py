@@ -3,11 +3,20 @@ background judge made of rules on the caption. Offline, no VLM: weaker than a re
 names, no walls or floors, no modifiers), but real and runnable on a 2-core machine.
 
 Which detection names the image (`DetectorCaptioner`):
+- A crop cut from a detection (`ImageQuery.detector_label`; a composite keeps its crop's): that
+  detection's class. The segmenter's detector saw the object in the whole frame, where YOLOX
+  works best; run again on the small crop it mostly finds nothing (on the 7-Scenes kitchen the
+  chairs' crops came back empty), so re-detection is only for images no detection made.
+- A re-shot or a composite with no detection behind it: abstain, unless `detect_in_renders`.
+  YOLOX learnt from photographs; on the point-cloud renders of the 7-Scenes kitchen's 24 fused
+  objects it named 16 of them, none rightly ("cake" for the table, a cup, books and the TV,
+  "snowboard" for a chair, "kite", "cow"), at scores up to 0.78 that do not tell them apart. So
+  the CPU default cannot verify a caption with a re-shot; an endpoint VLM can.
 - With a mask (a crop's segment): the most confident detection whose box overlaps the mask with
   an intersection-over-union of at least `min_mask_iou` (box area against mask pixels). IoU rather
   than "touches the mask", so the box of a table does not name the cup standing on it.
 - Without a mask: the most confident detection whose box contains the image centre.
-- Nothing qualifies: `no_detection_caption` ("object").
+- Nothing qualifies: `no_detection_caption` ("unknown"), an abstention.
 A RAG context is ignored: a detector cannot use text, and the caption it gives with a context is
 the one it gives without.
 """
@@ -39,8 +48,12 @@ class DetectorCaptionerConfig:
     """The YOLOX-Nano detector built when none is injected."""
     min_mask_iou: float = 0.3
     """Least intersection-over-union of a box with the query's mask for the box to name it, 0..1."""
-    no_detection_caption: str = "object"
-    """The caption when no detection qualifies."""
+    use_detector_label: bool = True
+    """Name a crop cut from a detection by that detection's class (False: always re-detect in the image)."""
+    detect_in_renders: bool = False
+    """Run the detector on re-shots and composites too (off: YOLOX names point-cloud renders at random, see the module docs)."""
+    no_detection_caption: str = "unknown"
+    """The answer when no detection qualifies; must be an abstention (see lexicon.yaml)."""
     border_fraction: float = 0.5
     """Grey border added on every side, as a fraction of the image's larger side, before detection (0 = none)."""
     border_below_px: int = 320
@@ -51,9 +64,12 @@ class DetectorCaptionerConfig:
             raise ValueError(f"DetectorCaptionerConfig.min_mask_iou must be in (0, 1], got {self.min_mask_iou!r}")
         if self.border_fraction < 0:
             raise ValueError(f"DetectorCaptionerConfig.border_fraction must be >= 0, got {self.border_fraction!r}")
-        if not self.no_detection_caption.strip():
+        from backend.semantics.lexicon import is_abstention
+
+        if not is_abstention(self.no_detection_caption):
             raise ValueError(
-                f"DetectorCaptionerConfig.no_detection_caption must be a phrase, got {self.no_detection_caption!r}"
+                f"DetectorCaptionerConfig.no_detection_caption must be an abstention such as 'unknown' (one that "
+                f"names nothing, see lexicon.yaml), got {self.no_detection_caption!r}"
             )
 
 
@@ -116,6 +132,10 @@ class DetectorCaptioner(Captioner):
         return fits[0] if fits else None
 
     def caption(self, image: ImageQuery, context: str | None = None) -> str:
+        if self.config.use_detector_label and image.detector_label:
+            return image.detector_label
+        if image.kind != "crop" and not self.config.detect_in_renders:
+            return self.config.no_detection_caption
         chosen = self.choose(image)
         return chosen.label if chosen is not None else self.config.no_detection_caption
 

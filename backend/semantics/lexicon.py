@@ -97,6 +97,9 @@ class Lexicon:
                 Concept(c["name"], tuple(c.get("synonyms") or ()), tuple(c.get("is_a") or ())) for c in data["concepts"]
             ]
             parts_table, contents_table = data["parts"], data["contents"]
+            abstentions = data["abstentions"]
+            self._abstain_names = frozenset(" ".join(tokenize(n)) for n in abstentions["names"])
+            self._abstain_phrases = tuple(" ".join(tokenize(p)) for p in abstentions["phrases"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"lexicon data is missing or misshapes a section: {exc!r}") from exc
         self.concepts: dict[str, Concept] = {}
@@ -118,6 +121,17 @@ class Lexicon:
         self._ancestors = {name: self._walk_up(name) for name in self.concepts}
         self._parts = self._relation_table(parts_table, "parts")
         self._contents = self._relation_table(contents_table, "contents")
+
+    def is_abstention(self, caption: Optional[str]) -> bool:
+        """True when an answer names nothing: None, empty after normalisation, one of the YAML's
+        abstention names ("object", "unknown", ...) or holding one of its phrases ("cannot tell")."""
+        if caption is None or not isinstance(caption, str):
+            return True
+        text = self.normalize(caption)
+        if not text or text in self._abstain_names:
+            return True
+        spaced = f" {' '.join(tokenize(caption))} "
+        return any(f" {phrase} " in spaced for phrase in self._abstain_phrases)
 
     @classmethod
     def from_yaml(cls, path: Path | str = LEXICON_PATH) -> Lexicon:
@@ -323,6 +337,10 @@ def default_lexicon() -> Lexicon:
 
 def normalize(caption: str) -> str:
     return default_lexicon().normalize(caption)
+
+
+def is_abstention(caption: Optional[str]) -> bool:
+    return default_lexicon().is_abstention(caption)
 
 
 def parse(caption: str) -> NounPhrase:

@@ -2,7 +2,7 @@
 # which names mean the same thing, which are broader names of others, and which things are
 # parts (or contents) of which. Bump `version` whenever an answer of the lexicon changes: runs
 # record it in their provenance.
-version: 1
+version: 2
 
 # Openings a captioner puts before the noun phrase; removed (longest first) before parsing.
 lead_ins:
@@ -49,6 +49,18 @@ modifiers:
           broken, shiny, dusty, used, folded, stacked, round, square, rectangular, circular, flat,
           simple, plain, mounted, standing, hanging, sitting, partial, partially, visible, blurry,
           blurred, dim, single, double, cylindrical, curved, padded, soft, hard, heavy]
+
+# Abstentions: answers that name nothing. A captioner that gives one (a detector that found
+# nothing, a VLM that "cannot tell") has abstained: the answer never forms a consensus and never
+# becomes a node's caption. `names` are whole answers after normalisation; `phrases` mark an
+# answer as an abstention wherever they occur in it.
+abstentions:
+  names: [object, objects, thing, things, item, items, something, unknown, unknown object, nothing,
+          none, n a, na, unclear, unidentified object, unidentifiable object, unrecognizable object,
+          stuff, entity]
+  phrases: [cannot tell, can't tell, cannot determine, can't determine, cannot identify, can't identify,
+            not sure, unable to, i don't know, do not know, hard to tell, impossible to tell,
+            not possible to, no object, not clear]
 
 # Collective nouns: "a stack of books" names the books, not the stack.
 collectives: [stack, pile, row, set, pair, group, bunch, collection, heap, couple, number, lot, bundle]

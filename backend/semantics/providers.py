@@ -9,9 +9,14 @@ Each role has three kinds of provider (see the team's design notes):
 | CaptionMerger | an LLM under the paper's rules | the deterministic rule engine | the rule engine |
 | RelationJudge | an LLM choosing among `RELATIONS` | geometric rules | geometric rules |
 
-Images travel as `ImageQuery`: RGB pixels, plus, on simulated captures only, the ground-truth
+Images travel as `ImageQuery`: RGB pixels, the object's mask when known, the detector's class
+when the crop was cut from a detection, plus, on simulated captures only, the ground-truth
 instance ids under each pixel (a crop's instance patch, or a re-shot's splatted point labels).
 A simulated provider refuses a query without them; a real one ignores them.
+
+An answer that names nothing ("object", "unknown", "I cannot tell"; `lexicon.is_abstention`) is
+an abstention, whichever provider gives it: the semantics stage never lets abstentions form a
+consensus or become a caption.
 """
 
 from __future__ import annotations
@@ -29,6 +34,16 @@ RELATIONS: tuple[str, ...] = ("a on b", "b on a", "a in b", "b in a", "a part of
 INVALID_CAPTION = "invalid"
 """What a CaptionMerger returns when the captions name different things and no rule reconciles them."""
 
+UNNAMED_CAPTION = "unknown"
+"""The caption of a node that nothing named: every answer abstained and mapping had no label."""
+
+
+def names_something(caption: Optional[str]) -> bool:
+    """True for a caption that can stand for an object: neither an abstention nor INVALID_CAPTION."""
+    from backend.semantics.lexicon import is_abstention
+
+    return caption is not None and caption != INVALID_CAPTION and not is_abstention(caption)
+
 
 @dataclass
 class ImageQuery:
@@ -42,6 +57,11 @@ class ImageQuery:
     """H x W bool: the pixels of the object the question is about, when known (a crop's segment)."""
     kind: Literal["crop", "reshot", "composite"] = "crop"
     """What the image is: a camera crop, a rendered re-shot, or the two side by side."""
+    detector_label: Optional[str] = None
+    """The class the segmenter's detector gave the segment this crop was cut from (a composite
+    keeps its crop's), else None. A detector-based captioner names the crop by it; a VLM ignores it."""
+    detector_score: Optional[float] = None
+    """That detection's score, 0..1, else None."""
 
     def __post_init__(self) -> None:
         rgb = np.asarray(self.rgb)

@@ -8,8 +8,8 @@ object in 3D (`k` = 1, the paper's best setting: more neighbours degraded its re
 re-captioned from a composite image, its re-shot beside its best crop, with the anchor's
 caption as context.
 
-Objects whose consensus caption is "invalid" never enter the document, however reliable: the
-document must only hold captions that can serve as context.
+Objects whose consensus caption is "invalid" or an abstention ("object", "unknown") never enter
+the document, however reliable: the document must only hold captions that can serve as context.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from backend.semantics.providers import INVALID_CAPTION, ImageQuery
+from backend.semantics.providers import ImageQuery, names_something
 
 
 @dataclass
@@ -72,7 +72,7 @@ class RagPlan:
 def plan_rag(candidates: Sequence[RagCandidate], config: RagConfig) -> RagPlan:
     """The object document and, for every object outside it, its retrieved anchors."""
     rng = np.random.default_rng(config.seed)
-    valid = [c for c in candidates if c.consensus_caption != INVALID_CAPTION]
+    valid = [c for c in candidates if names_something(c.consensus_caption)]
     size = int(np.ceil(config.document_fraction * len(candidates))) if candidates else 0
     if config.selection == "reliability":
         ranked = sorted(valid, key=lambda c: (-c.reliability, c.id))
@@ -129,4 +129,5 @@ def composite_query(reshot: ImageQuery, crop: ImageQuery, height_px: int) -> Ima
     mask: Optional[np.ndarray] = None
     if reshot.mask is not None and crop.mask is not None:
         mask = halves(reshot.mask.astype(np.uint8), crop.mask.astype(np.uint8), nearest=True) > 0
-    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind="composite")
+    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind="composite",
+                      detector_label=crop.detector_label, detector_score=crop.detector_score)

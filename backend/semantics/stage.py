@@ -12,6 +12,15 @@ Across objects (`rectify`):
                       from its re-shot beside its best crop, with its nearest reliable object's
                       caption as context
 
+Abstentions: an answer that names nothing ("object", "unknown", "I cannot tell";
+`lexicon.is_abstention`) is set aside before clustering, voting and merging, whichever provider
+gave it. It lowers the object's reliability: s_hat is scaled by the share of the object's answers
+(its crop captions and its re-shot caption) that named something. When the re-shot abstains, the
+medoid of the crop captions that named something is the reference instead (as in "no_reshot").
+When every answer abstains, the node keeps the label mapping voted for most (the segmenter's
+detector classes) with reliability 0.0, or is `UNNAMED_CAPTION` when mapping had none. A RAG
+re-caption that abstains leaves the caption as it was.
+
 `SemanticsConfig.mode` selects the paper's method ("full"), its passive baseline (captions of
 the top-3 crops, majority vote, no re-shot, no RAG) or one of the ablations: "no_reshot" (the
 medoid crop caption is the reference and no re-shot image is made), "no_rag" (c_hat is final),
@@ -30,7 +39,7 @@ from backend.mapping.objects import MapObject
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.factory import SemanticProviders
 from backend.semantics.lexicon import canonical, normalize
-from backend.semantics.providers import INVALID_CAPTION, ImageQuery
+from backend.semantics.providers import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, names_something
 from backend.semantics.rag import RagCandidate, RagConfig, anchor_context, composite_query, plan_rag
 from backend.semantics.reshot import ReshotResult, prior_directions_of, reshoot
 from backend.semantics.reshot_views import ReshotConfig
@@ -104,7 +113,7 @@ class ObjectSemantics:
 
     @property
     def tag(self) -> str:
-        return canonical(self.final_caption) if self.final_caption != INVALID_CAPTION else INVALID_CAPTION
+        return canonical(self.final_caption) if names_something(self.final_caption) else self.final_caption
 
 
 def crop_queries(obj: MapObject, k: int) -> list[ImageQuery]:
@@ -113,7 +122,8 @@ def crop_queries(obj: MapObject, k: int) -> list[ImageQuery]:
     for crop in obj.crops:
         if crop.image is None or crop.image.size == 0:
             continue
-        queries.append(ImageQuery(rgb=crop.image, instance=crop.instance, mask=crop.mask, kind="crop"))
+        queries.append(ImageQuery(rgb=crop.image, instance=crop.instance, mask=crop.mask, kind="crop",
+                                  detector_label=crop.label, detector_score=float(crop.confidence) if crop.label else None))
         if len(queries) == k:
             break
     return queries
@@ -126,6 +136,33 @@ def _merge(providers: SemanticProviders, captions: list[str], reference: str) ->
     return providers.merger.merge(captions, reference), providers.merger.name
 
 
+def _map_label(obj: MapObject) -> Optional[str]:
+    """The label mapping voted for most (ties: alphabetical), or None."""
+    named = [(n, label) for label, n in obj.labels.items() if names_something(label)]
+    return min(named, key=lambda item: (-item[0], item[1]))[1] if named else None
+
+
+def _fall_back_to_map_label(result: ObjectSemantics, obj: MapObject) -> None:
+    """Every answer abstained: the node keeps mapping's label, or stays unnamed; reliability 0."""
+    label = _map_label(obj)
+    result.final_caption = result.consensus_caption = label if label is not None else UNNAMED_CAPTION
+    result.reliability = 0.0
+    result.caption_rule = result.merge_rule = "map label (all answers abstained)" if label else "all answers abstained"
+
+
+def _describe_passive(result: ObjectSemantics, obj: MapObject, captions: list[str], config: SemanticsConfig) -> None:
+    top = captions[: config.passive_crops]
+    named = [c for c in top if names_something(c)]
+    result.caption_rule = "passive majority"
+    if not named:
+        _fall_back_to_map_label(result, obj)
+        return
+    majority = passive_majority_caption(named, top_k=len(named))
+    result.final_caption = result.consensus_caption = majority
+    result.reliability = sum(normalize(c) == normalize(majority) for c in named) / len(top)
+    result.best_crop = next(i for i, c in enumerate(captions) if normalize(c) == normalize(majority))
+
+
 def describe_object(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig, text_encoder,
                     point_labels: Optional[np.ndarray] = None) -> ObjectSemantics:
     """Captions, re-shot, uncertainty, consensus caption and background flag of one object."""
@@ -134,28 +171,36 @@ def describe_object(obj: MapObject, providers: SemanticProviders, config: Semant
     captions = [providers.captioner.caption(q) for q in queries]
     result = ObjectSemantics(obj.id, queries, captions)
     if config.mode == "passive":
-        if captions:
-            majority = passive_majority_caption(captions, top_k=config.passive_crops)
-            result.final_caption = result.consensus_caption = majority
-            result.reliability = sum(normalize(c) == normalize(majority) for c in captions) / len(captions)
-            result.best_crop = next(i for i, c in enumerate(captions) if normalize(c) == normalize(majority))
-        result.caption_rule = "passive majority"
+        _describe_passive(result, obj, captions, config)
     else:
-        if config.mode == "no_reshot":
-            consensus = consensus_without_reshot(captions, text_encoder, config.uncertainty)
-        else:
+        named_index = [i for i, c in enumerate(captions) if names_something(c)]
+        named = [captions[i] for i in named_index]
+        answers, named_answers = len(captions), len(named)
+        reshot_named = False
+        if config.mode != "no_reshot":
             result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot, point_labels)
             result.reshot_caption = providers.captioner.caption(result.reshot.best.to_image_query())
-            consensus = estimate_reliability(captions, result.reshot_caption, text_encoder, config.uncertainty)
-        result.consensus = consensus
-        result.reliability = float(consensus.reliability)
-        if len(consensus.similarities):
-            result.best_crop = int(np.argmax(consensus.similarities))
-        reference = consensus.reference_caption
-        if consensus.consensus_captions or reference:
-            result.consensus_caption, result.merge_rule = _merge(providers, consensus.consensus_captions, reference)
-        result.final_caption = result.consensus_caption
-        result.caption_rule = result.merge_rule
+            reshot_named = names_something(result.reshot_caption)
+            answers += 1
+            named_answers += int(reshot_named)
+        if reshot_named:
+            consensus = estimate_reliability(named, result.reshot_caption, text_encoder, config.uncertainty)
+            if len(consensus.similarities):
+                result.best_crop = named_index[int(np.argmax(consensus.similarities))]
+        elif named:
+            consensus = consensus_without_reshot(named, text_encoder, config.uncertainty)
+            result.best_crop = named_index[named.index(consensus.reference_caption)]
+        else:
+            consensus = None
+        if consensus is None:
+            _fall_back_to_map_label(result, obj)
+        else:
+            result.consensus = consensus
+            result.reliability = float(consensus.reliability) * named_answers / answers
+            result.consensus_caption, result.merge_rule = _merge(providers, consensus.consensus_captions,
+                                                                 consensus.reference_caption)
+            result.final_caption = result.consensus_caption
+            result.caption_rule = result.merge_rule
     if config.prune_background and queries:
         result.is_background = providers.background.is_background(queries[result.best_crop], result.final_caption)
     return result
@@ -179,9 +224,13 @@ def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], 
         crop = item.crop_queries[item.best_crop]
         query = crop if item.reshot is None else composite_query(item.reshot.best.to_image_query(), crop,
                                                                  config.rag.composite_height_px)
-        item.final_caption = providers.captioner.caption(query, context=context)
+        answer = providers.captioner.caption(query, context=context)
         item.rag_anchor = anchors[0]
-        item.caption_rule = "rag"
+        if names_something(answer):
+            item.final_caption = answer
+            item.caption_rule = "rag"
+        else:
+            item.caption_rule = f"{item.caption_rule}; rag abstained"
 
 
 def describe_objects(objects: Sequence[MapObject], providers: SemanticProviders, config: SemanticsConfig, text_encoder,

@@ -296,3 +296,17 @@ def test_kitchen_relations_recovered_from_geometry():
     assert structured_precision >= 0.9
     assert near_recall >= 0.4
     assert near_precision >= 0.95
+
+
+def test_cup_on_a_table_whose_box_clutter_raised_is_on_not_in():
+    """A real table's cloud holds clutter (a stack of books at one end) that lifts its box above the
+    cup standing in the middle; nothing of the table rises around the cup, so it is on the table."""
+    clutter = box_surface([1.0, 0.5, 0.75], [1.2, 0.7, 0.95])
+    table = summary(1, np.vstack([table_top_and_legs(), clutter]), "table")
+    cup = summary(2, box_surface([0.5, 0.3, 0.75], [0.58, 0.38, 0.85]), "cup")
+    answer = JUDGE.relate(cup, table)
+    assert answer.relation == "a on b", answer.reason
+    # The same cup with a rim of the table's points around it (a tray built into the table) is in it.
+    rim = box_surface([0.45, 0.25, 0.75], [0.63, 0.43, 0.84], skip=("+z", "-z"))
+    tray_table = summary(1, np.vstack([table_top_and_legs(), clutter, rim]), "table")
+    assert JUDGE.relate(cup, tray_table).relation == "a in b"

@@ -141,19 +141,21 @@ def test_embedding_is_averaged_by_observation_count_and_bookkeeping_accumulates(
     assert (obj.first_frame, obj.last_frame) == (0, 3)
 
 
-def test_a_labelled_local_object_only_joins_objects_of_its_label_or_without_labels() -> None:
+def test_labelled_and_unlabelled_local_objects_each_join_only_their_own_kind() -> None:
     table, mug = grid(30, 30), grid(10, 10, x0=10)  # the mug's points lie on the table's
     m = ObjectMap()
     m.integrate([local(table, label="dining table")], 0)
     assert m.integrate([local(mug, label="cup")], 1) == [1]  # a different label: a new object
     assert m.integrate([local(mug, label="cup")], 2) == [1]  # its own label: merges
-    assert m.integrate([local(mug)], 3) in ([0], [1])  # unlabelled segments may join either
+    assert m.integrate([local(mug)], 3) == [2]  # an unlabelled segment joins no labelled object
+    assert m.integrate([local(mug)], 4) == [2]  # but the unlabelled one it made
     unlabelled = ObjectMap()
     unlabelled.integrate([local(table)], 0)
-    assert unlabelled.integrate([local(mug, label="cup")], 1) == [0]  # no label votes yet: a candidate
+    assert unlabelled.integrate([local(mug, label="cup")], 1) == [1]  # a labelled one joins no unlabelled object
     literal = ObjectMap(FusionConfig(keep_detector_labels_apart=False))
     literal.integrate([local(table, label="dining table")], 0)
     assert literal.integrate([local(mug, label="cup")], 1) == [0]
+    assert literal.integrate([local(mug)], 2) == [0]
 
 
 def test_segments_of_one_frame_do_not_merge_with_each_other_by_default() -> None:

@@ -11,6 +11,7 @@ import pytest
 from backend.ingest.frames import PosedFrame
 from backend.perception import yolox
 from backend.perception.depth_segments import (
+    segment_extent,
     DepthRefineConfig,
     DetectorSegmenter,
     DetectorSegmenterConfig,
@@ -242,7 +243,7 @@ def _two_planes():
 
 def test_rgbd_segments_find_two_planes():
     frame = _two_planes()
-    segs = rgbd_segments(frame, None, RgbdSegmentConfig(min_area_px=300))
+    segs = rgbd_segments(frame, None, RgbdSegmentConfig(min_area_px=300, max_extent_m=0))
     assert len(segs) == 2
     left, right = sorted(segs, key=lambda d: d.box_xyxy[0])
     assert left.box_xyxy[2] <= 81 and right.box_xyxy[0] >= 79
@@ -257,7 +258,7 @@ def test_rgbd_segments_skip_claimed_pixels_and_detector_segmenter():
         def detect(self, rgb):
             return [BoxDetection((50.0, 30.0, 110.0, 90.0), 0.9, yolox.COCO_CLASSES.index("suitcase"))]
 
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(segments=RgbdSegmentConfig(min_area_px=100)), detector=OneBox())
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(segments=RgbdSegmentConfig(min_area_px=100, max_extent_m=0)), detector=OneBox())
     dets = segmenter.segment(frame)
     assert dets[0].label == "suitcase" and dets[0].source == "yolox+depth"
     assert dets[0].box_xyxy[0] >= 60 and dets[0].box_xyxy[2] <= 100
@@ -297,3 +298,13 @@ def test_missing_onnxruntime_message(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_ort)
     with pytest.raises(ImportError, match=r"rag3dsg\[models\]"):
         YoloxDetector(YoloxConfig(model_path=__file__))
+
+
+def test_rgbd_segments_wider_than_the_extent_limit_are_dropped():
+    frame = _two_planes()
+    kept = rgbd_segments(frame, None, RgbdSegmentConfig(min_area_px=300, max_extent_m=0))
+    widths = sorted(segment_extent(frame, d.mask) for d in kept)
+    assert len(widths) == 2 and widths[0] < widths[1]
+    limit = (widths[0] + widths[1]) / 2
+    narrow = rgbd_segments(frame, None, RgbdSegmentConfig(min_area_px=300, max_extent_m=limit))
+    assert [segment_extent(frame, d.mask) for d in narrow] == [widths[0]]

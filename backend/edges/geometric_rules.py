@@ -17,10 +17,14 @@ order (the first that holds wins, a before b at each step):
 2. in: at least `inside_fraction` of a's points lie in b's box (grown by the flush tolerance
    sideways and downwards, not upwards), b's box is at least `container_volume_ratio` times a's,
    and a is supported by b's points (rule 3's support test without the footprint requirement)
-   below b's top (an item resting on b's top surface is "on" b). The support test tells a cup
-   standing on a shelf board from a chair pushed under a desk, which is inside the desk's box
-   but stands on the floor. Limit: an item in a container whose floor was never observed is
-   not "in".
+   below b's top (an item resting on b's top surface is "on" b), and b rises around or over a: at
+   least `min_enclosing_points` of b's points lie higher than a's bottom + `enclosing_height`
+   (a share of a's height) within `enclosing_reach_m` of a's footprint (a bowl's rim, a shelf's
+   sides or the board above). The support test tells a cup standing on a shelf board from a chair
+   pushed under a desk, which is inside the desk's box but stands on the floor; the enclosure
+   test tells a cup in a bowl from a cup on a table whose box some clutter raised (on the 7-Scenes
+   kitchen, every mug and book on the table came out "in" it). Limit: an item in a container
+   whose floor was never observed is not "in".
 3. on: a rests on b: the bottom of a (its `bottom_percentile` z) is within `support_gap_m` of
    the top of b's points under a's footprint (their `top_percentile` z, among those not above
    a's bottom + the gap), a's and b's footprints overlap by `footprint_overlap` of a's
@@ -67,6 +71,12 @@ class GeometricRuleConfig:
     """Smallest share of a's points inside b's box (grown by flush_tolerance_m, except upwards) for "a in b"."""
     container_volume_ratio: float = 3.0
     """b's box volume must be at least this multiple of a's for "a in b" ("b clearly larger")."""
+    enclosing_reach_m: float = 0.15
+    """How far, metres, beyond a's footprint b's enclosing points (walls, rim, the board above) are looked for, for "a in b"."""
+    enclosing_height: float = 0.5
+    """b's enclosing points are higher than a's bottom by at least this share of a's height (and the support gap)."""
+    min_enclosing_points: int = 10
+    """Fewest such points of b for "a in b"."""
     flush_tolerance_m: float = 0.03
     """How far, metres, a's box may be from b's side face (either side) to count as flush with it."""
     part_thickness_ratio: float = 0.15
@@ -77,7 +87,7 @@ class GeometricRuleConfig:
     """The candidate threshold, reused as the reach of "near"."""
 
     def __post_init__(self) -> None:
-        for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m"):
+        for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
         for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio"):
@@ -86,6 +96,9 @@ class GeometricRuleConfig:
         for name in ("bottom_percentile", "top_percentile"):
             if not 0.0 <= getattr(self, name) <= 100.0:
                 raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 100], got {getattr(self, name)}")
+        if self.enclosing_height < 0 or self.min_enclosing_points < 0:
+            raise ValueError(f"GeometricRuleConfig.enclosing_height and min_enclosing_points must be >= 0, got "
+                             f"{self.enclosing_height}, {self.min_enclosing_points}")
         if self.min_support_points < 1:
             raise ValueError(f"GeometricRuleConfig.min_support_points must be >= 1, got {self.min_support_points}")
         if not self.container_volume_ratio >= 1.0:
@@ -209,8 +222,15 @@ class GeometricRelationJudge(RelationJudge):
         s = self._support(a, b)
         if not self._rests_on(s) or s.top >= b.hi[2] - cfg.support_gap_m:
             return ""
+        reach = cfg.enclosing_reach_m
+        near = np.all((b.points[:, :2] >= a.lo[:2] - reach) & (b.points[:, :2] <= a.hi[:2] + reach), axis=1)
+        rise = max(cfg.enclosing_height * float(a.extent[2]), cfg.support_gap_m)
+        enclosing = int(np.count_nonzero(near & (b.points[:, 2] > s.bottom + rise)))
+        if enclosing < cfg.min_enclosing_points:
+            return ""
         return (f"containment: {inside:.0%} of {a.id} inside the box of {b.id}, box volume ratio {ratio:.1f}, "
-                f"resting on {b.id} at z={s.top:.3f} m (bottom z={s.bottom:.3f} m)")
+                f"resting on {b.id} at z={s.top:.3f} m (bottom z={s.bottom:.3f} m), {enclosing} points of {b.id} "
+                f"rise {rise:.3f} m above it within {reach:.2f} m")
 
     def _part_of(self, a: _Body, b: _Body, distance: float) -> str:
         cfg = self.config

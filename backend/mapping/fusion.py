@@ -40,8 +40,12 @@ Two things in the paper do not agree, and this module follows Algorithm 1:
   one more duplicate in two runs and one fewer in one.
 
 With detector labels (the YOLOX default; SAM and the simulated segmenter give none), a labelled
-local object is a candidate only for global objects without label votes or whose most frequent
-label is its own (`keep_detector_labels_apart`). Without it the cups of the 7-Scenes kitchen
+local object is a candidate only for global objects whose most frequent label is its own, and an
+unlabelled one (a class-agnostic RGB-D segment) only for global objects without label votes
+(`keep_detector_labels_apart`). The second half is for real frames: on the 7-Scenes kitchen an
+RGB-D segment of floor, chair legs and cabinet (2.1 x 2.1 x 1.15 m) started an object in frame 0,
+and over the capture four chairs' detections and every segment touching it joined it, into one
+4.9 x 2.8 x 1.8 m object voted "chair". Without it the cups of the 7-Scenes kitchen
 ended in the table: a mug's mask reaches the table top around its base, theta_spa against the
 table reached 0.3-0.5 and theta_sem (0.8-0.9 for "cup" against "dining table" with the
 appearance-and-label embedding) did not separate them; once one view had merged, the table held
@@ -95,7 +99,7 @@ class FusionConfig:
     """Smallest theta_spa (share of the local points within delta_nn) that makes a global object a candidate
     (0.2: as the ConceptGraphs rule implies, see the module docstring)."""
     keep_detector_labels_apart: bool = True
-    """A local object with a detector label is no candidate for a global object whose most frequent label differs."""
+    """A local object is a candidate only for global objects of its kind: labelled ones whose most frequent label is its own, or (unlabelled) ones without label votes."""
     max_points_per_object: int = 20000
     """Cap on a global object's points after each re-downsampling, a seeded random subset (0 = no cap)."""
     top_k_crops: int = 5
@@ -183,6 +187,8 @@ class ObjectMap:
             DynamicPolicy(self.config) if self.config.method == "dynamic" else FixedVoxelPolicy(self.config.fixed_voxel)
         )
         self._objects: dict[int, MapObject] = {}
+        self._seen_labels = False
+        """Whether any local object so far had a detector label (without labels, kinds need no test)."""
         self._geometry: dict[int, ObjectGeometry] = {}
         self._next_id = 0
         self.stats = FusionStats()
@@ -280,10 +286,12 @@ class ObjectMap:
         return CandidateRows.build(ids, [self.geometry(i) for i in ids], [self._objects[i].embedding for i in ids])
 
     def _label_allows(self, label: Optional[str], object_id: int) -> bool:
-        if label is None or not self.config.keep_detector_labels_apart:
+        if not self.config.keep_detector_labels_apart:
             return True
         votes = self._objects[object_id].labels
-        return not votes or votes.most_common(1)[0][0] == label
+        if label is None or not votes:
+            return label is None and not votes
+        return votes.most_common(1)[0][0] == label
 
     def _best_match(
         self, points: np.ndarray, box: Box, embedding: np.ndarray, rows: CandidateRows, label: Optional[str] = None
@@ -295,7 +303,7 @@ class ObjectMap:
         sqrt_diag_l = float(np.sqrt(np.linalg.norm(hi_l - lo_l)))
         radius = self.policy.nn_radius(sqrt_diag_l, rows.sqrt_diag)
         near = np.all((rows.lo - radius[:, None] <= hi_l) & (rows.hi + radius[:, None] >= lo_l), axis=1)
-        if label is not None and self.config.keep_detector_labels_apart:
+        if self.config.keep_detector_labels_apart and (label is not None or self._seen_labels):
             near &= np.array([self._label_allows(label, i) for i in rows.ids])
         self.stats.nn_tests += int(np.count_nonzero(near))
         cosine = rows.embeddings @ embedding
@@ -325,6 +333,7 @@ class ObjectMap:
         return new_id
 
     def _create(self, local: LocalObject, points: np.ndarray, embedding: np.ndarray, frame_index: int) -> MapObject:
+        self._seen_labels = self._seen_labels or local.label is not None
         obj = MapObject(
             id=self._new_id(),
             points=points.copy(),

@@ -112,6 +112,11 @@ class RgbdSegmentConfig:
     """Confidence given to every RGB-D segment (it has no detector score)."""
     max_segments: int = 40
     """Keep at most this many segments per frame, largest first."""
+    max_extent_m: float = 2.0
+    """Drop a segment whose depth points span more than this, metres (longest side of their 2nd-98th
+    percentile box; 0 = keep all). Such a region is a floor, a wall, or surfaces the edges did not
+    separate (on the 7-Scenes kitchen's frame 0: floor, chair legs and a cabinet, 2.1 x 2.1 x 1.15 m);
+    no CPU captioner names it, and fused it absorbs whatever it touches."""
     edges: EdgeConfig = field(default_factory=EdgeConfig)
     """Surface-edge thresholds."""
 
@@ -339,6 +344,8 @@ def rgbd_segments(
     order = [i + 1 for i in np.argsort(-areas, kind="stable") if areas[i] >= config.min_area_px]
     detections = []
     for label in order[: config.max_segments]:
+        if config.max_extent_m > 0 and segment_extent(frame, labels == label) > config.max_extent_m:
+            continue
         x, y, bw, bh = (int(v) for v in stats[label, :4])
         detections.append(
             Detection(
@@ -350,6 +357,19 @@ def rgbd_segments(
             )
         )
     return detections
+
+
+def segment_extent(frame: PosedFrame, mask: np.ndarray, max_pixels: int = 4000) -> float:
+    """Longest side, metres, of the 2nd-98th percentile box of a mask's depth points (camera
+    frame; a regular subset of at most about `max_pixels` pixels); 0.0 without depth."""
+    vs, us = np.nonzero(mask & (frame.depth_m > 0))
+    if len(vs) < 2:
+        return 0.0
+    step = max(1, len(vs) // max_pixels)
+    vs, us = vs[::step], us[::step]
+    points = frame.intrinsics.backproject(us, vs, frame.depth_m[vs, us])
+    lo, hi = np.percentile(points, [2.0, 98.0], axis=0)
+    return float(np.max(hi - lo))
 
 
 def make_masks_exclusive(

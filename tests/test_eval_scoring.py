@@ -239,3 +239,22 @@ def test_eval_command_errors_are_one_line_with_exit_code_2(tmp_path, capsys):
     bad.write_text("format_version: 1\nobjects: [{id: 1}]\n")
     assert rag3dsg(["eval", str(run), "--gt", str(bad)]) == 2
     assert "objects[0].category: missing" in capsys.readouterr().err
+
+
+def test_overlapping_boxes_a_table_node_matches_the_table_not_the_chair_tucked_under_it(tmp_path):
+    """Boxes overlap on real frames (a chair's box reaches under the table top). Each box's share is
+    measured on its own; the smallest of those within tie_share of the best wins."""
+    table = GroundTruthObject(1, "dining table", [], [0.0, 0.0, 0.7], [2.0, 1.0, 0.1], 0.0, False, "dining table", 50)
+    chair = GroundTruthObject(2, "chair", [], [0.8, 0.0, 0.45], [0.5, 0.5, 0.9], 0.0, False, "chair", 50)
+    magazine = GroundTruthObject(3, "magazine", ["book"], [-0.5, 0.0, 0.76], [0.3, 0.2, 0.02], 0.0, False, "book", 50)
+    gt = GroundTruth("overlap", "test", [table, chair, magazine], [])
+    table_points = grid(((0.0, 0.0, 0.7), (2.0, 1.0, 0.1)), n=10)  # a fifth lies in the chair's box too
+    run = write_run(tmp_path / "run", [(1, "dining table", table_points), (2, "chair", grid(((0.8, 0.0, 0.3), (0.4, 0.4, 0.5)))),
+                                       (3, "book", grid(((-0.5, 0.0, 0.765), (0.3, 0.2, 0.01))))])
+    score = score_run(run, gt, ScoreConfig(min_frames_visible=0))
+    assert [n.gt_id for n in score.node_scores] == [1, 2, 3]
+    assert score.correct_nodes == 3
+    # With no tie band the magazine, wholly inside the table's grown box too, still matches itself
+    # (equal shares); a share band of 0 changes nothing for the table either.
+    strict = score_run(run, gt, ScoreConfig(min_frames_visible=0, tie_share=0.0))
+    assert [n.gt_id for n in strict.node_scores] == [1, 2, 3]

@@ -3,12 +3,13 @@
 One scorer for both kinds of ground truth (`backend.eval.ground_truth.GroundTruth`: the
 synthetic world.json or a hand-checked YAML file). The rules:
 
-Matching. Each node's fused points (objects.npz, same ids as the graph's nodes) are assigned
-to the ground-truth boxes: oriented by yaw, every face grown by `box_margin_m`; a point inside
-several boxes goes to the smallest (grown) box, ties to the lower id; a point inside none is
-assigned to nothing but still counts. The node matches the object holding the most of its
-points when that share of *all* its points is >= `min_purity`; otherwise (or with no points)
-it is unmatched. Structural objects (floor, walls) take part in matching.
+Matching. For each node, the share of its fused points (objects.npz, same ids as the graph's
+nodes) inside each ground-truth box (oriented by yaw, every face grown by `box_margin_m`) is
+measured, each box on its own: boxes may overlap (a chair tucked under a table). Of the boxes
+whose share is within `tie_share` of the largest, the smallest (grown volume; then the lower
+id) is the node's object, so a magazine lying on a table, inside the table's grown box as much
+as its own, matches the magazine. The node matches it when its share is >= `min_purity`;
+otherwise (or with no points) it is unmatched. Structural objects (floor, walls) take part.
 
 Nodes. Foreground nodes are those not marked is_background. A caption is an abstention
 (unnamed) when its canonical name (backend.semantics.lexicon) is empty or one of
@@ -56,6 +57,7 @@ import numpy as np
 
 from backend.eval.ground_truth import GroundTruth, GroundTruthObject
 from backend.semantics.lexicon import canonical, generic_of, normalize, names_category
+from backend.semantics.lexicon import is_abstention as lexicon_abstains
 
 
 @dataclass
@@ -65,7 +67,9 @@ class ScoreConfig:
     box_margin_m: float = 0.05
     """Every face of a ground-truth box is moved out by this much (metres) before points are assigned."""
     min_purity: float = 0.5
-    """A node matches the object holding the most of its points only when that share is at least this."""
+    """A node matches its object only when at least this share of its points lies in that object's grown box."""
+    tie_share: float = 0.1
+    """Boxes whose share of a node's points is within this of the largest share compete; the smallest wins."""
     min_frames_visible: int = 10
     """Objects seen in fewer capture frames are out of recall's scope (when the file records frames_visible)."""
     coco_only: bool = True
@@ -197,40 +201,35 @@ def _nan_to_none(value):
 
 # Matching -------------------------------------------------------------------------------
 
-def assign_points(points: np.ndarray, gt: GroundTruth, margin: float) -> np.ndarray:
-    """Per point, the id of the smallest grown box holding it, or -1 (see the module docs)."""
+def box_shares(points: np.ndarray, gt: GroundTruth, margin: float) -> dict[int, float]:
+    """Per ground-truth object, the share of the points inside its grown box (zeros left out)."""
     points = np.asarray(points, dtype=float).reshape(-1, 3)
-    assigned = np.full(len(points), -1, dtype=np.int64)
-    for obj in sorted(gt.objects, key=lambda o: (o.grown_volume(margin), o.id)):
-        free = assigned == -1
-        if not free.any():
-            break
-        inside = obj.contains(points[free], margin)
-        idx = np.flatnonzero(free)[inside]
-        assigned[idx] = obj.id
-    return assigned
+    if len(points) == 0:
+        return {}
+    shares = {o.id: float(np.mean(o.contains(points, margin))) for o in gt.objects}
+    return {i: s for i, s in shares.items() if s > 0}
 
 
 def match_points(points: np.ndarray, gt: GroundTruth, config: ScoreConfig) -> tuple[Optional[int], float]:
-    """(matched object id or None, share of the points in the best object's box)."""
-    if len(points) == 0:
+    """(matched object id or None, its share of the points): see the module docs."""
+    shares = box_shares(points, gt, config.box_margin_m)
+    if not shares:
         return None, 0.0
-    assigned = assign_points(points, gt, config.box_margin_m)
-    counts = Counter(int(i) for i in assigned if i >= 0)
-    if not counts:
-        return None, 0.0
+    top = max(shares.values())
     volume = {o.id: o.grown_volume(config.box_margin_m) for o in gt.objects}
-    best = min(counts, key=lambda i: (-counts[i], volume[i], i))
-    purity = counts[best] / len(points)
-    return (best if purity >= config.min_purity else None), purity
+    close = [i for i, s in shares.items() if s >= top - config.tie_share]
+    best = min(close, key=lambda i: (volume[i], i))
+    return (best if shares[best] >= config.min_purity else None), shares[best]
 
 
 # Naming ---------------------------------------------------------------------------------
 
 def is_abstention(caption: str, config: ScoreConfig) -> bool:
-    """Whether the caption names nothing ("object", "unknown", "invalid", "")."""
+    """Whether the caption names nothing: the product's own rule (lexicon.is_abstention: "object",
+    "unknown", "I cannot tell", ...) or one of `abstentions` ("invalid")."""
     name = canonical(caption)
-    return name == "" or name in {canonical(a) for a in config.abstentions} or normalize(caption) in config.abstentions
+    return lexicon_abstains(caption) or name in {canonical(a) for a in config.abstentions} \
+        or normalize(caption) in config.abstentions
 
 
 def is_broad(caption: str, config: ScoreConfig) -> bool:

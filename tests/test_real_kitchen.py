@@ -1,0 +1,137 @@
+"""The CPU default pipeline on the team's real 7-Scenes kitchen frames: reproducible builds,
+detector-named crops and abstaining nodes (issue: real frames first).
+
+Needs ../shared (the frames and the YOLOX-Nano file); skips with a reason where it is absent.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from backend.cli import main as rag3dsg
+from backend.ingest.frames import PosedFrame
+from backend.mapping.downsample import SampleConfig
+from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
+from backend.mapping.objects import MapObject
+from backend.perception.depth_segments import DetectorSegmenter, DetectorSegmenterConfig
+from backend.perception.yolox import YoloxConfig
+from backend.pipeline import BuildConfig, build_graph
+from backend.semantics.caption_rules import RuleCaptionMerger
+from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig, RuleBackgroundJudge
+from backend.edges.geometric_rules import GeometricRelationJudge
+from backend.semantics.factory import SemanticProviders
+from backend.semantics.providers import UNNAMED_CAPTION
+from backend.semantics.stage import SemanticsConfig, crop_queries, describe_object
+from shared.camera import CameraIntrinsics
+from shared.se3 import Pose
+from tests.doubles.hash_text_encoder import HashTextEncoder
+
+
+@pytest.fixture(scope="module")
+def kitchen_capture(tmp_path_factory) -> Path:
+    from tests.conftest import team_shared_dir
+
+    shared = team_shared_dir()
+    if not (shared / "data" / "7scenes-redkitchen").is_dir():
+        pytest.skip(f"team data folder not found at {shared} (set RAG3DSG_TEAM_SHARED to its location)")
+    capture = tmp_path_factory.mktemp("kitchen") / "capture"
+    assert rag3dsg(["convert", "7scenes", str(shared / "data" / "7scenes-redkitchen"), "--out", str(capture)]) == 0
+    return capture
+
+
+def kitchen_build_config(capture: Path, out: Path, team_shared: Path, **ingest) -> BuildConfig:
+    config = BuildConfig(capture=capture, out=out)
+    model = str(team_shared / "models" / "yolox_nano.onnx")
+    config.perception.yolox_depth.yolox.model_path = model
+    config.providers.detector_captioner.yolox.model_path = model
+    for key, value in ingest.items():
+        setattr(config.ingest, key, value)
+    return config
+
+
+def graph_without_run_paths(path: Path) -> str:
+    graph = json.loads(path.read_text(encoding="utf-8"))
+    graph["provenance"]["config"].pop("out")
+    return json.dumps(graph, sort_keys=True)
+
+
+def test_two_builds_of_the_same_real_capture_give_the_same_graph(kitchen_capture, team_shared, tmp_path):
+    graphs = []
+    for run in ("a", "b"):
+        config = kitchen_build_config(kitchen_capture, tmp_path / run, team_shared, frame_stride=10)
+        config.viz.enabled = False
+        build_graph(config)
+        graphs.append(graph_without_run_paths(tmp_path / run / "graph.json"))
+    assert graphs[0] == graphs[1]
+    assert len(json.loads(graphs[0])["nodes"]) >= 5
+
+
+@pytest.mark.slow
+def test_twenty_builds_of_the_real_capture_with_twenty_plane_seeds_never_raise(kitchen_capture, team_shared, tmp_path):
+    """The support-plane cut crashed 2 builds in 3 on real frames (a degenerate RANSAC plane).
+    Builds are deterministic now, so the same build twenty times would draw the same planes:
+    each build here draws others (seed 0..19) over the whole capture at the default stride."""
+    nodes = []
+    for seed in range(20):
+        config = kitchen_build_config(kitchen_capture, tmp_path / f"run{seed}", team_shared)
+        config.viz.enabled = False
+        config.perception.yolox_depth.refine.support.seed = seed
+        nodes.append(len(build_graph(config).graph.nodes))
+    assert min(nodes) >= 10, nodes
+
+
+def frame_zero(team_shared: Path) -> PosedFrame:
+    """7-Scenes frame 0 as the pipeline sees it (identity pose: the test reads crops, not the map)."""
+    folder = team_shared / "data" / "7scenes-redkitchen"
+    rgb = cv2.imread(str(folder / "frame-000000.color.jpg"))[:, :, ::-1].copy()
+    depth = cv2.imread(str(folder / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32)
+    depth[depth >= 65535] = 0
+    intrinsics = CameraIntrinsics(width=640, height=480, fx=585.0, fy=585.0, cx=320.0, cy=240.0)
+    return PosedFrame(0, 0, rgb, depth / 1000.0, intrinsics, Pose.identity())
+
+
+def frame_zero_objects(team_shared: Path) -> list[MapObject]:
+    """Frame 0's segments (YOLOX-Nano boxes refined with depth, and RGB-D segments) as one-view objects.
+    Their embeddings are a fixed vector: the embedder is not under test here."""
+    frame = frame_zero(team_shared)
+    yolox = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
+    detections = DetectorSegmenter(DetectorSegmenterConfig(yolox=yolox)).segment(frame)
+    for d in detections:
+        d.embedding = np.ones(8, np.float32) / np.sqrt(8)
+    local = extract_local_objects(frame, detections, LocalExtractionConfig(), SampleConfig())
+    return [MapObject(i, o.points, o.colors, o.embedding, crops=[o.crop]) for i, o in enumerate(local)]
+
+
+def test_a_real_crop_detected_as_a_chair_is_captioned_chair(team_shared):
+    objects = frame_zero_objects(team_shared)
+    chairs = [o for o in objects if o.crops[0].label == "chair"]
+    assert chairs, [o.crops[0].label for o in objects]
+    model = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
+    captioner = DetectorCaptioner(DetectorCaptionerConfig(yolox=model))
+    again = DetectorCaptioner(DetectorCaptionerConfig(yolox=model, use_detector_label=False), detector=captioner.detector)
+    for chair in chairs:
+        query = crop_queries(chair, 1)[0]
+        assert query.detector_label == "chair" and query.detector_score > 0.3
+        assert captioner.caption(query) == "chair"
+        # The old behaviour, for the record: YOLOX run again on the small crop.
+        print(f"chair crop {query.rgb.shape[:2]}: re-detection inside the crop says {again.caption(query)!r}")
+
+
+def test_a_real_node_whose_answers_all_abstain_is_not_object_with_reliability_one(team_shared):
+    objects = [o for o in frame_zero_objects(team_shared) if o.crops[0].label is None]
+    model = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
+    providers = SemanticProviders(DetectorCaptioner(DetectorCaptionerConfig(yolox=model)), RuleBackgroundJudge(),
+                                  RuleCaptionMerger(), GeometricRelationJudge())
+    abstaining = 0
+    for obj in objects:
+        result = describe_object(obj, providers, SemanticsConfig(), HashTextEncoder())
+        assert result.final_caption != "object"
+        if all(c == "unknown" for c in result.crop_captions) and result.reshot_caption == "unknown":
+            abstaining += 1
+            assert result.final_caption == UNNAMED_CAPTION and result.reliability == 0.0
+    assert abstaining >= 1, "no class-agnostic segment of frame 0 had every answer abstain"

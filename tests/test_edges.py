@@ -306,6 +306,12 @@ def test_cup_on_a_table_whose_box_clutter_raised_is_on_not_in():
     cup = summary(2, box_surface([0.5, 0.3, 0.75], [0.58, 0.38, 0.85]), "cup")
     answer = JUDGE.relate(cup, table)
     assert answer.relation == "a on b", answer.reason
+    # The table's cloud also holds depth of the cup itself, beside it on one side (7-Scenes colour and
+    # depth are misregistered by about 20 px): still on the table.
+    ghost = box_surface([0.6, 0.3, 0.75], [0.66, 0.38, 0.85])
+    ghost_table = summary(1, np.vstack([table_top_and_legs(), clutter, ghost]), "table")
+    answer = JUDGE.relate(cup, ghost_table)
+    assert answer.relation == "a on b", answer.reason
     # The same cup with a rim of the table's points around it (a tray built into the table) is in it.
     rim = box_surface([0.45, 0.25, 0.75], [0.63, 0.43, 0.84], skip=("+z", "-z"))
     tray_table = summary(1, np.vstack([table_top_and_legs(), clutter, rim]), "table")

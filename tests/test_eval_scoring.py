@@ -243,7 +243,7 @@ def test_eval_command_errors_are_one_line_with_exit_code_2(tmp_path, capsys):
 
 def test_overlapping_boxes_a_table_node_matches_the_table_not_the_chair_tucked_under_it(tmp_path):
     """Boxes overlap on real frames (a chair's box reaches under the table top). Each box's share is
-    measured on its own; the smallest of those within tie_share of the best wins."""
+    measured on its own; the smallest box holding half the best share (and min_purity) wins."""
     table = GroundTruthObject(1, "dining table", [], [0.0, 0.0, 0.7], [2.0, 1.0, 0.1], 0.0, False, "dining table", 50)
     chair = GroundTruthObject(2, "chair", [], [0.8, 0.0, 0.45], [0.5, 0.5, 0.9], 0.0, False, "chair", 50)
     magazine = GroundTruthObject(3, "magazine", ["book"], [-0.5, 0.0, 0.76], [0.3, 0.2, 0.02], 0.0, False, "book", 50)
@@ -254,7 +254,11 @@ def test_overlapping_boxes_a_table_node_matches_the_table_not_the_chair_tucked_u
     score = score_run(run, gt, ScoreConfig(min_frames_visible=0))
     assert [n.gt_id for n in score.node_scores] == [1, 2, 3]
     assert score.correct_nodes == 3
-    # With no tie band the magazine, wholly inside the table's grown box too, still matches itself
-    # (equal shares); a share band of 0 changes nothing for the table either.
-    strict = score_run(run, gt, ScoreConfig(min_frames_visible=0, tie_share=0.0))
-    assert [n.gt_id for n in strict.node_scores] == [1, 2, 3]
+    # A magazine node whose mask took table top around it: 60% of it in the magazine's box.
+    wide = np.vstack([grid(((-0.5, 0.0, 0.765), (0.3, 0.2, 0.01)), n=6), grid(((-0.5, 0.3, 0.76), (0.3, 0.2, 0.01)), n=5)])
+    share = float(np.mean(magazine.contains(wide, 0.05)))
+    assert 0.5 <= share < 0.7
+    run = write_run(tmp_path / "wide", [(3, "book", wide)])
+    assert [n.gt_id for n in score_run(run, gt, ScoreConfig(min_frames_visible=0)).node_scores] == [3]
+    # Asking the smaller box to hold as much as the best (the largest share wins) gives it to the table.
+    assert [n.gt_id for n in score_run(run, gt, ScoreConfig(min_frames_visible=0, min_relative_share=1.0)).node_scores] == [1]

@@ -132,7 +132,8 @@ def test_yolox_on_7scenes_frame0(team_shared):
     x0, y0, x1, y1 = cup.box_xyxy  # the mug on the table, upper middle of the image
     assert 340 < (x0 + x1) / 2 < 430 and 150 < (y0 + y1) / 2 < 220
 
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model))), detector=detector)
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model)), rgbd_segments=True),
+                                  detector=detector)
     segments = segmenter.segment(frame)
     labelled = {d.label for d in segments if d.label}
     assert {"dining table", "chair", "cup"} <= labelled
@@ -143,6 +144,9 @@ def test_yolox_on_7scenes_frame0(team_shared):
     cup_depth = frame.depth_m[cup_det.mask]
     assert cup_det.mask.sum() > 300 and cup_depth.max() - cup_depth.min() < 0.3
     assert any(d.label is None and d.source == "rgbd-segments" for d in segments)
+    # By default only the detector's objects: every segment is labelled.
+    default = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model))), detector=detector)
+    assert all(d.label for d in default.segment(frame))
 
 
 def _box_before_wall():
@@ -258,7 +262,8 @@ def test_rgbd_segments_skip_claimed_pixels_and_detector_segmenter():
         def detect(self, rgb):
             return [BoxDetection((50.0, 30.0, 110.0, 90.0), 0.9, yolox.COCO_CLASSES.index("suitcase"))]
 
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(segments=RgbdSegmentConfig(min_area_px=100, max_extent_m=0)), detector=OneBox())
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(segments=RgbdSegmentConfig(min_area_px=100, max_extent_m=0),
+                                                          rgbd_segments=True), detector=OneBox())
     dets = segmenter.segment(frame)
     assert dets[0].label == "suitcase" and dets[0].source == "yolox+depth"
     assert dets[0].box_xyxy[0] >= 60 and dets[0].box_xyxy[2] <= 100

@@ -17,14 +17,17 @@ order (the first that holds wins, a before b at each step):
 2. in: at least `inside_fraction` of a's points lie in b's box (grown by the flush tolerance
    sideways and downwards, not upwards), b's box is at least `container_volume_ratio` times a's,
    and a is supported by b's points (rule 3's support test without the footprint requirement)
-   below b's top (an item resting on b's top surface is "on" b), and b rises around or over a: at
-   least `min_enclosing_points` of b's points lie higher than a's bottom + `enclosing_height`
-   (a share of a's height) within `enclosing_reach_m` of a's footprint (a bowl's rim, a shelf's
-   sides or the board above). The support test tells a cup standing on a shelf board from a chair
-   pushed under a desk, which is inside the desk's box but stands on the floor; the enclosure
-   test tells a cup in a bowl from a cup on a table whose box some clutter raised (on the 7-Scenes
-   kitchen, every mug and book on the table came out "in" it). Limit: an item in a container
-   whose floor was never observed is not "in".
+   below b's top (an item resting on b's top surface is "on" b), and b encloses a: b covers a
+   from above (`min_enclosing_points` of b's points over a's footprint, above a's top: the board
+   of a shelf), or b rises beside a on at least `min_enclosing_sides` of its four sides (that many
+   points of b higher than a's bottom + `enclosing_height` of a's height, within
+   `enclosing_reach_m` beyond that side of a's footprint: a bowl's rim, a box's walls, a shelf's
+   sides and back). The support test tells a cup standing on a shelf board from a chair pushed
+   under a desk, which is inside the desk's box but stands on the floor; the enclosure test tells
+   a cup in a bowl from a cup on a table whose box clutter raised. On the 7-Scenes kitchen every
+   mug and book on the table came out "in" it: the table's cloud holds depth of the mugs
+   themselves (colour and depth are misregistered) beside each mug, but on one side only.
+   Limit: an item in a container whose floor was never observed is not "in".
 3. on: a rests on b: the bottom of a (its `bottom_percentile` z) is within `support_gap_m` of
    the top of b's points under a's footprint (their `top_percentile` z, among those not above
    a's bottom + the gap), a's and b's footprints overlap by `footprint_overlap` of a's
@@ -76,7 +79,9 @@ class GeometricRuleConfig:
     enclosing_height: float = 0.5
     """b's enclosing points are higher than a's bottom by at least this share of a's height (and the support gap)."""
     min_enclosing_points: int = 10
-    """Fewest such points of b for "a in b"."""
+    """Fewest points of b that make a side (or the cover above) enclose a, for "a in b"."""
+    min_enclosing_sides: int = 3
+    """Sides of a's footprint (of four) that b must rise beside for "a in b", unless b covers a from above."""
     flush_tolerance_m: float = 0.03
     """How far, metres, a's box may be from b's side face (either side) to count as flush with it."""
     part_thickness_ratio: float = 0.15
@@ -96,6 +101,8 @@ class GeometricRuleConfig:
         for name in ("bottom_percentile", "top_percentile"):
             if not 0.0 <= getattr(self, name) <= 100.0:
                 raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 100], got {getattr(self, name)}")
+        if not 1 <= self.min_enclosing_sides <= 4:
+            raise ValueError(f"GeometricRuleConfig.min_enclosing_sides must be 1..4, got {self.min_enclosing_sides}")
         if self.enclosing_height < 0 or self.min_enclosing_points < 0:
             raise ValueError(f"GeometricRuleConfig.enclosing_height and min_enclosing_points must be >= 0, got "
                              f"{self.enclosing_height}, {self.min_enclosing_points}")
@@ -222,15 +229,30 @@ class GeometricRelationJudge(RelationJudge):
         s = self._support(a, b)
         if not self._rests_on(s) or s.top >= b.hi[2] - cfg.support_gap_m:
             return ""
-        reach = cfg.enclosing_reach_m
-        near = np.all((b.points[:, :2] >= a.lo[:2] - reach) & (b.points[:, :2] <= a.hi[:2] + reach), axis=1)
-        rise = max(cfg.enclosing_height * float(a.extent[2]), cfg.support_gap_m)
-        enclosing = int(np.count_nonzero(near & (b.points[:, 2] > s.bottom + rise)))
-        if enclosing < cfg.min_enclosing_points:
+        sides, covered = self._enclosure(a, b, s.bottom)
+        if not covered and sides < cfg.min_enclosing_sides:
             return ""
+        enclosure = "covered from above" if covered else f"enclosed on {sides} sides"
         return (f"containment: {inside:.0%} of {a.id} inside the box of {b.id}, box volume ratio {ratio:.1f}, "
-                f"resting on {b.id} at z={s.top:.3f} m (bottom z={s.bottom:.3f} m), {enclosing} points of {b.id} "
-                f"rise {rise:.3f} m above it within {reach:.2f} m")
+                f"resting on {b.id} at z={s.top:.3f} m (bottom z={s.bottom:.3f} m), {enclosure} by {b.id}")
+
+    def _enclosure(self, a: _Body, b: _Body, bottom: float) -> tuple[int, bool]:
+        """(sides of a's footprint that b rises beside, whether b covers a from above); see rule 2."""
+        cfg = self.config
+        xy, z = b.points[:, :2], b.points[:, 2]
+        over = np.all((xy >= a.lo[:2]) & (xy <= a.hi[:2]), axis=1)
+        covered = int(np.count_nonzero(over & (z > a.hi[2] + cfg.support_gap_m))) >= cfg.min_enclosing_points
+        rising = z > bottom + max(cfg.enclosing_height * float(a.extent[2]), cfg.support_gap_m)
+        reach = cfg.enclosing_reach_m
+        sides = 0
+        for axis in (0, 1):
+            other = 1 - axis
+            across = (xy[:, other] >= a.lo[other] - reach) & (xy[:, other] <= a.hi[other] + reach)
+            below = (xy[:, axis] < a.lo[axis]) & (xy[:, axis] >= a.lo[axis] - reach)
+            above = (xy[:, axis] > a.hi[axis]) & (xy[:, axis] <= a.hi[axis] + reach)
+            for side in (below, above):
+                sides += int(np.count_nonzero(side & across & rising) >= cfg.min_enclosing_points)
+        return sides, covered
 
     def _part_of(self, a: _Body, b: _Body, distance: float) -> str:
         cfg = self.config

@@ -6,10 +6,13 @@ synthetic world.json or a hand-checked YAML file). The rules:
 Matching. For each node, the share of its fused points (objects.npz, same ids as the graph's
 nodes) inside each ground-truth box (oriented by yaw, every face grown by `box_margin_m`) is
 measured, each box on its own: boxes may overlap (a chair tucked under a table). Of the boxes
-whose share is within `tie_share` of the largest, the smallest (grown volume; then the lower
-id) is the node's object, so a magazine lying on a table, inside the table's grown box as much
-as its own, matches the magazine. The node matches it when its share is >= `min_purity`;
-otherwise (or with no points) it is unmatched. Structural objects (floor, walls) take part.
+holding at least `min_purity` of the points and at least `min_relative_share` of the largest
+share, the smallest (grown volume; then the lower id) is the node's object: a node is credited
+to the smallest object it substantially covers. So a magazine node whose mask took some of the
+table top around it (all its points in the table's grown box, 60% in the magazine's) matches
+the magazine, and a table node whose edges reach into the boxes of the chairs tucked under it
+matches the table. With no box holding `min_purity` (or no points) the node is unmatched.
+Structural objects (floor, walls) take part.
 
 Nodes. Foreground nodes are those not marked is_background. A caption is an abstention
 (unnamed) when its canonical name (backend.semantics.lexicon) is empty or one of
@@ -68,8 +71,8 @@ class ScoreConfig:
     """Every face of a ground-truth box is moved out by this much (metres) before points are assigned."""
     min_purity: float = 0.5
     """A node matches its object only when at least this share of its points lies in that object's grown box."""
-    tie_share: float = 0.1
-    """Boxes whose share of a node's points is within this of the largest share compete; the smallest wins."""
+    min_relative_share: float = 0.5
+    """Boxes holding at least this fraction of the largest share of a node's points compete; the smallest wins."""
     min_frames_visible: int = 10
     """Objects seen in fewer capture frames are out of recall's scope (when the file records frames_visible)."""
     coco_only: bool = True
@@ -216,10 +219,12 @@ def match_points(points: np.ndarray, gt: GroundTruth, config: ScoreConfig) -> tu
     if not shares:
         return None, 0.0
     top = max(shares.values())
+    if top < config.min_purity:
+        return None, top
     volume = {o.id: o.grown_volume(config.box_margin_m) for o in gt.objects}
-    close = [i for i, s in shares.items() if s >= top - config.tie_share]
+    close = [i for i, s in shares.items() if s >= max(config.min_purity, config.min_relative_share * top)]
     best = min(close, key=lambda i: (volume[i], i))
-    return (best if shares[best] >= config.min_purity else None), shares[best]
+    return best, shares[best]
 
 
 # Naming ---------------------------------------------------------------------------------

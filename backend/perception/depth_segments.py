@@ -404,8 +404,11 @@ class DetectorSegmenterConfig:
     """Box-to-mask refinement."""
     segments: RgbdSegmentConfig = field(default_factory=RgbdSegmentConfig)
     """Class-agnostic segments for what the detector misses."""
-    rgbd_segments: bool = True
-    """Add the class-agnostic RGB-D segments (False: detector objects only)."""
+    rgbd_segments: bool = False
+    """Add the class-agnostic RGB-D segments of what the detector missed (for a captioner that can name
+    them, such as an endpoint VLM). Off by default: the CPU captioner names none of them, and on the
+    7-Scenes kitchen they made 17 of 29 nodes "unknown", split labelled objects into unnamed pieces
+    (1.69 nodes per object against 1.12) and fused into a 2.7 m blob, for the same recall."""
     exclusive_masks: bool = True
     """A pixel covered by several refined masks goes to the smallest one (see `make_masks_exclusive`)."""
     min_kept_fraction: float = 0.3

@@ -68,6 +68,8 @@ def convert_command(args: Sequence[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, help="capture directory to create")
     parser.add_argument("--frame-stride", type=int, default=1, help="keep every n-th frame (default 1)")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
+    parser.add_argument("--skip-frames", type=int, default=0,
+                        help="leave out this many frames at the start, e.g. to hold part of a sequence out (default 0)")
     parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None,
                         help="override the dataset's intrinsics (TUM sequences without freiburg1/2/3 in their name)")
     parser.add_argument("--up", choices=UP_CHOICES, default="auto",
@@ -75,7 +77,7 @@ def convert_command(args: Sequence[str]) -> int:
                              "camera trajectory and the largest level plane, default), trajectory (the trajectory alone), keep (the "
                              "dataset's frame unchanged) or the axis pointing up (write a negative one as --up=-y)")
     options = parser.parse_args(list(args))
-    config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames,
+    config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames, skip_frames=options.skip_frames,
                            intrinsics=tuple(options.intrinsics) if options.intrinsics else None, up=options.up)
     summary = convert(options.format, options.src, options.out, config)
     print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {options.format} {summary.source}")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from backend.ingest.capture_reader import CaptureReadStats, read_posed_frames
+from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig, CaptureReadStats, read_posed_frames
 from backend.ingest.converters import FORMATS, ConvertConfig, convert
 from backend.ingest.converters.scannet import scaled_matrix
 from backend.ingest.converters.tum import stamp_from_text
@@ -82,6 +82,14 @@ def test_seven_scenes_excerpt_round_trips(team_shared, tmp_path):
     np.testing.assert_allclose(record["T_map_dataset"], summary.up.T_map_dataset.matrix(), atol=1e-12)
     stride = convert("7scenes", src, tmp_path / "strided", ConvertConfig(frame_stride=50))
     assert stride.frames_written == 4 and stride.skipped["stride_or_max_frames"] == 196
+    # A held-out tail: the last 10 frames, in the same map frame as the whole sequence.
+    tail = convert("7scenes", src, tmp_path / "tail", ConvertConfig(skip_frames=190))
+    assert tail.frames_written == 10
+    np.testing.assert_allclose(read_conversion_record(tail.capture_dir)["T_map_dataset"], record["T_map_dataset"], atol=1e-12)
+    first = next(iter(CaptureReader(tail.capture_dir, CaptureReaderConfig())))
+    assert first.stamp_ns == 570 * 1_000_000_000 // 30  # dataset frame 570, the 191st of every 3rd
+    with pytest.raises(ValueError, match="skip_frames"):
+        convert("7scenes", src, tmp_path / "none", ConvertConfig(skip_frames=200))
 
 
 # TUM RGB-D --------------------------------------------------------------------------------

@@ -392,6 +392,9 @@ class EvalConfig:
     """Where to write the scores as JSON (default RUN/eval.json)."""
     score: ScoreConfig = field(default_factory=ScoreConfig)
     """The matching and naming rules."""
+    visible_in: Optional[Path] = None
+    """A capture whose frames recount each object's frames_visible (backend/eval/gt_overlay.py), for a
+    run built on part of a sequence (`rag3dsg convert --skip-frames/--max-frames`); None = the file's counts."""
 
 
 def run_eval(config: EvalConfig) -> tuple[GraphScore, Path]:
@@ -399,6 +402,13 @@ def run_eval(config: EvalConfig) -> tuple[GraphScore, Path]:
     if config.gt is None:
         raise ValueError("no ground truth given: pass --gt FILE (a world.json or a ground-truth YAML file)")
     gt = GroundTruth.load(config.gt)
+    if config.visible_in is not None:
+        from dataclasses import replace as replaced
+
+        from backend.eval.gt_overlay import count_visible
+
+        counts = count_visible(Path(config.visible_in), [asdict(o) for o in gt.objects])
+        gt = replaced(gt, objects=[replaced(o, frames_visible=counts[o.id]) for o in gt.objects])
     score = score_run(config.run, gt, config.score)
     out = config.out if config.out is not None else Path(config.run) / "eval.json"
     return score, score.save(out)

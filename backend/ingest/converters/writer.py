@@ -47,6 +47,9 @@ class ConvertConfig:
     missing association do not count."""
     max_frames: int = 0
     """Write at most this many frames; 0 = all."""
+    skip_frames: int = 0
+    """Leave out this many usable frames at the start, before the stride (to hold a part of a sequence
+    out, say); the map frame is still levelled from every frame, so parts share one frame."""
     capture_name: str = ""
     """Stem of the capture's .mcap files; "" = the name of the --out directory."""
     depth_scale: float = 0.0
@@ -66,7 +69,7 @@ class ConvertConfig:
 
     def validate(self) -> None:
         owner = type(self).__name__
-        for name in ("frame_stride", "max_frames", "jpeg_quality"):
+        for name in ("frame_stride", "max_frames", "skip_frames", "jpeg_quality"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
@@ -74,6 +77,8 @@ class ConvertConfig:
             raise ValueError(f"{owner}.frame_stride must be >= 1, got {self.frame_stride!r}")
         if self.max_frames < 0:
             raise ValueError(f"{owner}.max_frames must be >= 0 (0 = all), got {self.max_frames!r}")
+        if self.skip_frames < 0:
+            raise ValueError(f"{owner}.skip_frames must be >= 0, got {self.skip_frames!r}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"{owner}.jpeg_quality must be in 1..100, got {self.jpeg_quality!r}")
         if self.capture_name and not _CAPTURE_NAME.match(self.capture_name):
@@ -237,7 +242,9 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
                          "set ConvertConfig.capture_name")
     if not index.frames:
         raise ValueError(f"{source}: no usable {index.format} frames (skipped: {index.skipped or 'none'})")
-    chosen = index.frames[:: config.frame_stride]
+    chosen = index.frames[config.skip_frames :: config.frame_stride]
+    if not chosen:
+        raise ValueError(f"{source}: skip_frames {config.skip_frames} leaves none of its {len(index.frames)} usable frames")
     if config.max_frames:
         chosen = chosen[: config.max_frames]
     skipped = dict(index.skipped)

@@ -48,7 +48,8 @@ def _topic_counts(capture: Path) -> dict[str, int]:
 # 7-Scenes (real frames) -------------------------------------------------------------------
 def test_seven_scenes_excerpt_round_trips(team_shared, tmp_path):
     src = team_shared / "data" / "7scenes-redkitchen"
-    summary = convert("7scenes", src, tmp_path / "kitchen", ConvertConfig(max_frames=20))
+    # The depth as the files hold it (the registered default is tested in test_convert_registration.py).
+    summary = convert("7scenes", src, tmp_path / "kitchen", ConvertConfig(max_frames=20, register_depth=False))
     assert summary.frames_written == 20 and summary.capture_dir == tmp_path / "kitchen"
     assert not any(p.name.endswith(".converting") for p in tmp_path.iterdir())
     counts = _topic_counts(summary.capture_dir)  # rosbags opens it
@@ -83,7 +84,7 @@ def test_seven_scenes_excerpt_round_trips(team_shared, tmp_path):
     stride = convert("7scenes", src, tmp_path / "strided", ConvertConfig(frame_stride=50))
     assert stride.frames_written == 4 and stride.skipped["stride_or_max_frames"] == 196
     # A held-out tail: the last 10 frames, in the same map frame as the whole sequence.
-    tail = convert("7scenes", src, tmp_path / "tail", ConvertConfig(skip_frames=190))
+    tail = convert("7scenes", src, tmp_path / "tail", ConvertConfig(skip_frames=190, register_depth=False))
     assert tail.frames_written == 10
     np.testing.assert_allclose(read_conversion_record(tail.capture_dir)["T_map_dataset"], record["T_map_dataset"], atol=1e-12)
     first = next(iter(CaptureReader(tail.capture_dir, CaptureReaderConfig())))

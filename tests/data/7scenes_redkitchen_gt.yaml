@@ -10,8 +10,12 @@ method: |
   cabinets, walls and floor; small objects (mugs, container, controller, magazines, books, keyboard, TVs, computer)
   were fitted to the depth points of hand-picked pixel regions in 1-2 frames (backend.eval.gt_overlay.fit_box) and
   then adjusted. Every box was drawn into the listed frames (python -m backend.eval.gt_overlay) and looked at; a box
-  counts as checked in a frame only where it also holds >= 200 depth points there. Colour and depth are only roughly
-  registered, so on the colour image small boxes sit up to ~20-40 px right of their object; boxes follow the depth.
+  counts as checked in a frame only where it also holds >= 200 depth points there. The boxes were drawn on a capture
+  whose depth was not registered to colour (small boxes then sat up to ~20-40 px right of their object in colour);
+  boxes follow the depth. Since then `rag3dsg convert 7scenes` reprojects the depth into the colour camera, which
+  leaves the 3D points where they were but levels the map frame from slightly different samples: every box was
+  moved by that rotation (0.47 deg, T_map_new @ T_map_old^-1 applied to centres, its yaw change of -0.06 deg to yaws)
+  and frames_visible recounted on the registered capture.
   The dining table is two equal wooden tables pushed together end to end with one continuous top; it is one object
   (the seam is visible in frames 100-130, but a map sees one surface and a person says "the table"). Its depth edges
   are not quite rectangular (near edge y 1.12-1.22), so its axis-aligned box is a compromise within ~5 cm. The L-shaped
@@ -33,29 +37,29 @@ objects:
   category: floor
   synonyms: [ground, carpet]
   coco: null
-  center: [-0.3, 2.06, -1.535]
+  center: [-0.299, 2.073, -1.518]
   extent: [4.6, 2.72, 0.05]
-  yaw: 0.0
+  yaw: -0.001
   structural: true
-  frames_visible: 181
+  frames_visible: 180
   checked_in_frames: [20, 40, 50, 60, 120, 150, 160, 199]
 - id: 2
   category: wall
   synonyms: []
   coco: null
-  center: [-0.3, 3.43, -0.565]
+  center: [-0.297, 3.435, -0.537]
   extent: [4.6, 0.06, 1.93]
-  yaw: 0.0
+  yaw: -0.001
   structural: true
-  frames_visible: 172
+  frames_visible: 171
   checked_in_frames: [20, 60, 120, 150, 160, 199]
 - id: 3
   category: wall
   synonyms: []
   coco: null
-  center: [-2.61, 2.165, -0.565]
+  center: [-2.608, 2.172, -0.546]
   extent: [0.06, 2.53, 1.93]
-  yaw: 0.0
+  yaw: -0.001
   structural: true
   frames_visible: 62
   checked_in_frames: [40, 50, 60, 160, 199]
@@ -63,9 +67,9 @@ objects:
   category: dining table
   synonyms: [table, kitchen table, wooden table]
   coco: dining table
-  center: [0.085, 1.585, -1.165]
+  center: [0.086, 1.594, -1.152]
   extent: [2.21, 0.93, 0.73]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 187
   checked_in_frames: [0, 80, 110, 130]
@@ -73,9 +77,9 @@ objects:
   category: chair
   synonyms: [dining chair, wooden chair]
   coco: chair
-  center: [-0.417, 1.961, -1.12]
+  center: [-0.416, 1.97, -1.104]
   extent: [0.493, 0.45, 0.82]
-  yaw: 0.309
+  yaw: 0.308
   structural: false
   frames_visible: 159
   checked_in_frames: [0, 10, 80, 100, 110, 130, 175, 190]
@@ -83,29 +87,29 @@ objects:
   category: chair
   synonyms: [dining chair, wooden chair]
   coco: chair
-  center: [0.428, 1.985, -1.12]
+  center: [0.429, 1.994, -1.104]
   extent: [0.439, 0.45, 0.82]
-  yaw: -0.423
+  yaw: -0.424
   structural: false
-  frames_visible: 105
+  frames_visible: 104
   checked_in_frames: [80, 100, 110, 130, 140, 175]
 - id: 7
   category: chair
   synonyms: [dining chair, wooden chair]
   coco: chair
-  center: [-1.04, 1.658, -1.12]
+  center: [-1.039, 1.668, -1.106]
   extent: [0.461, 0.45, 0.82]
-  yaw: 1.049
+  yaw: 1.048
   structural: false
-  frames_visible: 147
+  frames_visible: 146
   checked_in_frames: [0, 10, 80, 100, 175, 190]
 - id: 8
   category: chair
   synonyms: [dining chair, wooden chair]
   coco: chair
-  center: [1.094, 1.605, -1.12]
+  center: [1.095, 1.613, -1.108]
   extent: [0.42, 0.45, 0.82]
-  yaw: -1.279
+  yaw: -1.28
   structural: false
   frames_visible: 35
   checked_in_frames: [120, 130, 135, 140, 145]
@@ -113,19 +117,19 @@ objects:
   category: chair
   synonyms: [dining chair, wooden chair]
   coco: chair
-  center: [-0.366, 1.14, -1.12]
+  center: [-0.366, 1.149, -1.111]
   extent: [0.42, 0.45, 0.82]
-  yaw: 0.207
+  yaw: 0.206
   structural: false
-  frames_visible: 84
+  frames_visible: 85
   checked_in_frames: [0, 10, 100, 110, 175]
 - id: 10
   category: mug
   synonyms: [cup, coffee mug, white mug]
   coco: cup
-  center: [-0.727, 1.779, -0.76]
+  center: [-0.726, 1.786, -0.745]
   extent: [0.1, 0.1, 0.1]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 125
   checked_in_frames: [0, 62, 80, 87, 110]
@@ -133,9 +137,9 @@ objects:
   category: mug
   synonyms: [cup, coffee mug]
   coco: cup
-  center: [0.263, 1.656, -0.76]
+  center: [0.264, 1.662, -0.747]
   extent: [0.09, 0.09, 0.1]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 93
   checked_in_frames: [110, 120, 130, 135, 145]
@@ -143,9 +147,9 @@ objects:
   category: plastic container
   synonyms: [container, storage box, plastic box, box, tub]
   coco: null
-  center: [0.53, 1.62, -0.755]
+  center: [0.531, 1.625, -0.742]
   extent: [0.3, 0.24, 0.11]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 67
   checked_in_frames: [110, 120, 130, 135, 145]
@@ -153,9 +157,9 @@ objects:
   category: game controller
   synonyms: [controller, gamepad, joypad, xbox controller]
   coco: null
-  center: [0.761, 1.432, -0.785]
+  center: [0.762, 1.437, -0.774]
   extent: [0.16, 0.12, 0.05]
-  yaw: 0.35
+  yaw: 0.349
   structural: false
   frames_visible: 35
   checked_in_frames: [120, 130, 135, 145]
@@ -163,19 +167,19 @@ objects:
   category: magazine
   synonyms: [magazines, booklet, book]
   coco: book
-  center: [-0.237, 1.492, -0.805]
+  center: [-0.236, 1.499, -0.793]
   extent: [0.36, 0.26, 0.03]
-  yaw: 0.174
+  yaw: 0.173
   structural: false
-  frames_visible: 117
+  frames_visible: 116
   checked_in_frames: [0, 80, 110]
 - id: 15
   category: magazine
   synonyms: [magazines, papers, booklet, leaflets, book]
   coco: book
-  center: [-0.532, 1.701, -0.8]
+  center: [-0.531, 1.708, -0.786]
   extent: [0.42, 0.4, 0.04]
-  yaw: 0.409
+  yaw: 0.408
   structural: false
   frames_visible: 140
   checked_in_frames: [0, 80, 110]
@@ -183,9 +187,9 @@ objects:
   category: sink
   synonyms: [kitchen sink, basin]
   coco: sink
-  center: [-1.42, 3.044, -0.69]
+  center: [-1.417, 3.051, -0.665]
   extent: [0.7, 0.5, 0.18]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 172
   checked_in_frames: [65, 70, 80, 100, 120]
@@ -193,9 +197,9 @@ objects:
   category: keyboard
   synonyms: [computer keyboard]
   coco: keyboard
-  center: [-0.4, 3.09, -0.63]
+  center: [-0.397, 3.095, -0.605]
   extent: [0.45, 0.17, 0.04]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 142
   checked_in_frames: [65, 70, 80, 100, 120, 145, 150]
@@ -203,9 +207,9 @@ objects:
   category: tv
   synonyms: [television, screen, monitor, display]
   coco: tv
-  center: [1.256, 3.326, -0.174]
+  center: [1.259, 3.326, -0.148]
   extent: [0.61, 0.1, 0.51]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 38
   checked_in_frames: [120, 135, 145, 150]
@@ -213,19 +217,19 @@ objects:
   category: tv
   synonyms: [television, screen, monitor, display]
   coco: tv
-  center: [0.503, 3.332, -0.164]
+  center: [0.506, 3.333, -0.138]
   extent: [0.51, 0.1, 0.43]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
-  frames_visible: 92
+  frames_visible: 90
   checked_in_frames: [70, 80, 100, 120, 150, 160]
 - id: 20
   category: computer
   synonyms: [computer tower, pc, desktop computer]
   coco: null
-  center: [0.01, 3.103, -1.29]
+  center: [0.012, 3.113, -1.265]
   extent: [0.25, 0.45, 0.44]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 138
   checked_in_frames: [70, 80, 100, 150]
@@ -233,9 +237,9 @@ objects:
   category: book
   synonyms: [books]
   coco: book
-  center: [-0.79, 3.025, -0.505]
+  center: [-0.787, 3.03, -0.48]
   extent: [0.18, 0.15, 0.23]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 143
   checked_in_frames: [65, 70, 80, 100, 120, 150, 160, 199]
@@ -243,9 +247,9 @@ objects:
   category: book
   synonyms: [books, open book]
   coco: book
-  center: [-0.457, 3.236, -0.503]
+  center: [-0.454, 3.24, -0.477]
   extent: [0.37, 0.12, 0.23]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 141
   checked_in_frames: [70, 80, 100, 120, 150, 160, 199]
@@ -253,29 +257,29 @@ objects:
   category: shelf
   synonyms: [wall shelf, shelves]
   coco: null
-  center: [0.95, 3.3, -0.71]
+  center: [0.953, 3.305, -0.684]
   extent: [1.9, 0.2, 0.04]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
-  frames_visible: 121
+  frames_visible: 120
   checked_in_frames: [70, 80, 100, 120, 150, 160]
 - id: 24
   category: counter
   synonyms: [countertop, kitchen counter, worktop]
   coco: null
-  center: [-1.375, 3.085, -0.64]
+  center: [-1.372, 3.091, -0.614]
   extent: [2.45, 0.67, 0.06]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
-  frames_visible: 188
+  frames_visible: 187
   checked_in_frames: [20, 40, 60, 150]
 - id: 25
   category: counter
   synonyms: [countertop, kitchen counter, worktop]
   coco: null
-  center: [-2.3, 1.85, -0.64]
+  center: [-2.299, 1.857, -0.623]
   extent: [0.6, 1.8, 0.06]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 103
   checked_in_frames: [10, 20, 30, 40, 60]
@@ -283,9 +287,9 @@ objects:
   category: kitchen cabinet
   synonyms: [cabinet, cupboard, kitchen cupboard]
   coco: null
-  center: [-1.39, 3.1, -1.1]
+  center: [-1.388, 3.11, -1.074]
   extent: [2.42, 0.6, 0.86]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 200
   checked_in_frames: [20, 40, 60, 150]
@@ -293,9 +297,9 @@ objects:
   category: kitchen cabinet
   synonyms: [cabinet, cupboard, kitchen cupboard]
   coco: null
-  center: [-2.305, 1.95, -1.1]
+  center: [-2.304, 1.961, -1.083]
   extent: [0.55, 1.7, 0.86]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 122
   checked_in_frames: [10, 20, 30, 40, 60]
@@ -303,9 +307,9 @@ objects:
   category: kitchen cabinet
   synonyms: [cabinet, cupboard, wall cabinet]
   coco: null
-  center: [-1.4, 3.24, 0.07]
+  center: [-1.397, 3.241, 0.097]
   extent: [2.0, 0.28, 0.26]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 57
   checked_in_frames: [60, 62, 65, 87]
@@ -313,9 +317,9 @@ objects:
   category: picture frame
   synonyms: [photo frame, frame, display stand]
   coco: null
-  center: [-2.17, 2.73, -0.505]
+  center: [-2.168, 2.736, -0.482]
   extent: [0.3, 0.3, 0.21]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 97
   checked_in_frames: [10, 40, 50, 160, 199]
@@ -323,9 +327,9 @@ objects:
   category: picture frame
   synonyms: [photo frame, frame, display stand]
   coco: null
-  center: [-2.25, 2.36, -0.53]
+  center: [-2.248, 2.366, -0.509]
   extent: [0.24, 0.32, 0.16]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
   frames_visible: 55
   checked_in_frames: [10, 40, 50, 199]
@@ -333,11 +337,11 @@ objects:
   category: picture frame
   synonyms: [photo frame, frame, display stand]
   coco: null
-  center: [-2.16, 1.785, -0.48]
+  center: [-2.159, 1.791, -0.464]
   extent: [0.32, 0.67, 0.26]
-  yaw: 0.0
+  yaw: -0.001
   structural: false
-  frames_visible: 61
+  frames_visible: 60
   checked_in_frames: [10, 30, 40, 50]
 relations:
 - {subject: 10, relation: 'on', object: 4}

@@ -6,8 +6,10 @@
     SRC/frame-NNNNNN.pose.txt       4x4 camera-to-world, row-major, metres
 
 The sequences were captured at 30 Hz, so frame N is stamped N / frame_rate_hz seconds (N is the
-number in the file name, so a subsampled folder keeps its true times). Depth and colour are
-treated as registered (7-Scenes says they are only approximately so).
+number in the file name, so a subsampled folder keeps its true times). Depth and colour are not
+registered: the file's intrinsics are the depth camera's, and the depth is reprojected into the
+Kinect's colour camera (registration.SEVEN_SCENES_KINECT) unless `ConvertConfig.register_depth`
+is off or the intrinsics are overridden; the poses are taken as the depth camera's.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from backend.ingest.converters.registration import SEVEN_SCENES_KINECT
 from backend.ingest.converters.writer import (
     ConvertConfig,
     DatasetFrame,
@@ -58,6 +61,16 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
         frames.append(DatasetFrame(config.stamp_of_index(number), color, depth, pose))
     width, height = image_size(numbered[0][1])
     k = camera_matrix(config, read_matrix(intrinsics_file, (3, 3)) if intrinsics_file.is_file() else None)
-    return DatasetIndex(format=NAME, frames=frames, intrinsics=intrinsics_from_matrix(k, width, height),
+    intrinsics = intrinsics_from_matrix(k, width, height)
+    notes = [f"frame N stamped N / {config.frame_rate_hz:g} s"]
+    registration = None
+    kinect = SEVEN_SCENES_KINECT
+    if config.register_depth and config.intrinsics is None and intrinsics == kinect.depth:
+        registration, intrinsics = kinect, kinect.color
+        notes.append(f"depth reprojected into the Kinect colour camera (f = {kinect.color.fx:g} px, "
+                     f"{kinect.color_x_in_depth_m * 100:g} cm from the depth camera)")
+    else:
+        notes.append("depth treated as registered to colour (it is only approximately)")
+    return DatasetIndex(format=NAME, frames=frames, intrinsics=intrinsics, depth_registration=registration,
                         depth_scale=config.depth_scale or DEPTH_SCALE, depth_invalid=INVALID_DEPTH, skipped=skipped,
-                        notes=[f"frame N stamped N / {config.frame_rate_hz:g} s; depth treated as registered to colour"])
+                        notes=notes)

@@ -29,6 +29,7 @@ from backend.ingest.converters.gravity import UP_CHOICES, UpAlignment, align_up
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from shared import frames as frame_names
 from shared import messages, topics
+from backend.ingest.converters.registration import DepthToColor
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
 
@@ -62,6 +63,9 @@ class ConvertConfig:
     """TUM: largest stamp difference when associating rgb with depth and with ground truth, seconds."""
     intrinsics: tuple[float, float, float, float] | None = None
     """Override the camera intrinsics as (fx, fy, cx, cy) in pixels of the written images; None = the dataset's."""
+    register_depth: bool = True
+    """7scenes: reproject the depth into the Kinect's colour camera (estimated: registration.py); False
+    writes the depth as it is, as if registered to the colour (it is not: up to ~30 px apart)."""
     up: str = "auto"
     """Which way is up in the dataset's world frame, written as the map's +z: "auto" (from the camera
     trajectory, refined by the largest level plane in the depth), "trajectory" (the trajectory alone),
@@ -129,6 +133,9 @@ class DatasetIndex:
     """Depth PNG units per metre."""
     depth_invalid: int | None = None
     """A raw depth value that means 'no measurement' (7-Scenes: 65535); written as 0."""
+    depth_registration: DepthToColor | None = None
+    """How to reproject the depth into the colour camera (7-Scenes' Kinect v1), whose pose the written
+    frames then carry; None = the dataset's depth is registered to its colour already."""
     resize_color_to: tuple[int, int] | None = None
     """(width, height) the colour images are resized to (ScanNet: the depth resolution); None = as they are."""
     skipped: dict[str, int] = field(default_factory=dict)
@@ -308,6 +315,20 @@ def read_conversion_record(capture_dir: Path) -> dict | None:
     return record
 
 
+def frame_depth_mm(frame: DatasetFrame, index: DatasetIndex) -> np.ndarray:
+    """A frame's depth in millimetres (0 = none) on the written (colour) pixel grid."""
+    raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
+    depth_mm = depth_to_mm(raw, index.depth_scale, index.depth_invalid, frame.depth_path)
+    return index.depth_registration.register(depth_mm) if index.depth_registration is not None else depth_mm
+
+
+def frame_pose(frame: DatasetFrame, index: DatasetIndex) -> Pose:
+    """The written camera's pose in the dataset's world: the colour camera's when depth is reprojected."""
+    if index.depth_registration is None:
+        return frame.T_world_camera
+    return frame.T_world_camera @ Pose(translation=index.depth_registration.color_pose_offset())
+
+
 def sample_world_points(index: DatasetIndex, max_frames: int = 20, pixel_step: int = 8,
                         max_depth_m: float = 6.0) -> np.ndarray:
     """Depth points of up to `max_frames` frames spread over the dataset, every `pixel_step`-th
@@ -317,13 +338,12 @@ def sample_world_points(index: DatasetIndex, max_frames: int = 20, pixel_step: i
     clouds = []
     for i in picks:
         frame = index.frames[i]
-        raw = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
-        depth = depth_to_mm(raw, index.depth_scale, index.depth_invalid, frame.depth_path)[::pixel_step, ::pixel_step]
+        depth = frame_depth_mm(frame, index)[::pixel_step, ::pixel_step]
         v, u = np.nonzero((depth > 0) & (depth <= max_depth_m * MM_PER_METRE))
         z = depth[v, u] / MM_PER_METRE
         u, v = u * pixel_step, v * pixel_step
         # Depth pixels are registered to colour; a resized colour keeps the depth's own grid.
-        clouds.append(frame.T_world_camera.apply(k.backproject(u, v, z)))
+        clouds.append(frame_pose(frame, index).apply(k.backproject(u, v, z)))
     return np.concatenate(clouds) if clouds else np.zeros((0, 3))
 
 
@@ -331,8 +351,7 @@ def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetInde
                  T_map_dataset: Pose) -> None:
     intrinsics = index.intrinsics
     size = (intrinsics.width, intrinsics.height)
-    raw_depth = cv2.imread(str(frame.depth_path), cv2.IMREAD_UNCHANGED)
-    depth_mm = depth_to_mm(raw_depth, index.depth_scale, index.depth_invalid, frame.depth_path)
+    depth_mm = frame_depth_mm(frame, index)
     if (depth_mm.shape[1], depth_mm.shape[0]) != size:
         raise ValueError(f"depth image {frame.depth_path} is {depth_mm.shape[1]}x{depth_mm.shape[0]}, "
                          f"expected {size[0]}x{size[1]} (the intrinsics' image size)")
@@ -346,7 +365,7 @@ def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetInde
     write(topics.COLOR_IMAGE, messages.compressed_image(stamp, optical, "jpeg", jpeg))
     write(topics.CAMERA_INFO, messages.camera_info(stamp, optical, intrinsics))
     write(topics.DEPTH_IMAGE, messages.depth_image_16uc1(stamp, optical, depth_mm))
-    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, T_map_dataset @ frame.T_world_camera))
+    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, T_map_dataset @ frame_pose(frame, index)))
     status = messages.Diagnostic("camera pose", messages.DiagnosticLevel.OK, f"ground truth of the {index.format} dataset",
                                  "", {"method": "dataset", "source": frame.color_path.name})
     write(topics.CAMERA_POSE_STATUS, messages.diagnostic_array(stamp, [status], frame_id=optical))

@@ -81,11 +81,13 @@ ADT_NAME_TO_COCO: dict[str, str] = {
 
 NONE = "(no instance)"
 
-ACCURACY_FLOOR = 0.55
-"""Least share of COCO-known crops the default captioner names rightly. Measured 4 of 7 = 0.57
-(three DishSoap_1 crops "bottle" and one spoon crop "spoon", all named by their detection; a
-WoodenBowl segment re-detected as "toilet"; two WoodenSpoon segments "unknown"); re-detection in
-every crop (use_detector_label=False) got 0 of 7. Seven crops: one crop more or less right moves it by 0.14."""
+ACCURACY_FLOOR = {False: 0.75, True: 0.55}
+"""Least share of COCO-known crops the default captioner names rightly, by whether the segmenter adds
+class-agnostic RGB-D segments. With them (18 crops) measured 4 of 7 = 0.57: three DishSoap_1 crops
+"bottle" and one spoon crop "spoon", all named by their detection; a WoodenBowl segment re-detected
+as "toilet"; two WoodenSpoon segments "unknown". Without them (the segmenter's default, 7 crops, all
+from detections) 4 of 4 = 1.00. Re-detection in every crop (use_detector_label=False) got 0 of 7 and
+0 of 4. So few crops: one crop more or less right moves the figure by 0.14 to 0.25."""
 
 
 @dataclass
@@ -135,9 +137,9 @@ def _coco_of(category: str, name: str) -> str | None:
 
 
 @lru_cache(maxsize=1)
-def _crop_rows(root: Path, model: Path) -> tuple[CropRow, ...]:
+def _crop_rows(root: Path, model: Path, rgbd_segments: bool) -> tuple[CropRow, ...]:
     cats = categories(root)
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model))))
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model)), rgbd_segments=rgbd_segments))
     rows = []
     for name in ADT_FRAMES:
         frame, instance = load_upright(root, name)
@@ -220,15 +222,16 @@ def test_adt_rotation_keeps_world_points(team_shared):
     assert abs(raw.T_map_camera.matrix()[2, 1]) < 0.1  # the raw image is sideways
 
 
-def test_adt_captioner_per_crop_accuracy(team_shared):
+@pytest.mark.parametrize("rgbd_segments", [False, True], ids=["detections", "with-rgbd-segments"])
+def test_adt_captioner_per_crop_accuracy(team_shared, rgbd_segments):
     root, model = _paths(team_shared)
-    rows = _crop_rows(root, model)
+    rows = _crop_rows(root, model, rgbd_segments)
     default = DetectorCaptioner(DetectorCaptionerConfig(yolox=YoloxConfig(model_path=str(model))))
     redetect = DetectorCaptioner(DetectorCaptionerConfig(yolox=YoloxConfig(model_path=str(model)), use_detector_label=False))
     log: list[str] = []
     ours = _score(rows, default, log)
     old = _score(rows, redetect)
-    print("\n".join(["ADT captioner crops (default captioner):", *log]))
+    print("\n".join([f"ADT captioner crops (default captioner, rgbd_segments={rgbd_segments}):", *log]))
     print(f"ADT captioner default (detector label): {ours.line()}")
     print(f"ADT captioner re-detect (old):          {old.line()}")
     print(f"ADT captioner default confusions {dict(ours.confusions)}; non-COCO named {dict(ours.non_coco_names)}")
@@ -237,7 +240,7 @@ def test_adt_captioner_per_crop_accuracy(team_shared):
     assert ours.total > 0 and ours.coco > 0
     # Every crop cut from a detection gets a name, never an abstention.
     assert ours.detector_crops > 0 and ours.detector_crops_abstained == 0
-    # Measured 0.57 (see ACCURACY_FLOOR).
-    assert ours.accuracy >= ACCURACY_FLOOR, ours.line()
+    # Measured 1.00 without RGB-D segments and 0.57 with them (see ACCURACY_FLOOR).
+    assert ours.accuracy >= ACCURACY_FLOOR[rgbd_segments], ours.line()
     assert ours.accuracy >= old.accuracy, f"default {ours.line()} / re-detect {old.line()}"
 

@@ -68,6 +68,8 @@ def convert_command(args: Sequence[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, help="capture directory to create")
     parser.add_argument("--frame-stride", type=int, default=1, help="keep every n-th frame (default 1)")
     parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
+    parser.add_argument("--no-register-depth", action="store_true",
+                        help="7scenes: write the depth as the files hold it instead of reprojecting it into the colour camera")
     parser.add_argument("--skip-frames", type=int, default=0,
                         help="leave out this many frames at the start, e.g. to hold part of a sequence out (default 0)")
     parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None,
@@ -78,6 +80,7 @@ def convert_command(args: Sequence[str]) -> int:
                              "dataset's frame unchanged) or the axis pointing up (write a negative one as --up=-y)")
     options = parser.parse_args(list(args))
     config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames, skip_frames=options.skip_frames,
+                           register_depth=not options.no_register_depth,
                            intrinsics=tuple(options.intrinsics) if options.intrinsics else None, up=options.up)
     summary = convert(options.format, options.src, options.out, config)
     print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {options.format} {summary.source}")

@@ -77,3 +77,13 @@ def test_the_registered_seven_scenes_capture_holds_the_reprojected_depth_and_the
     colour_centre = T_map_dataset @ depth_camera @ np.array([0.02, 0.0, 0.0, 1.0])
     np.testing.assert_allclose(frame.T_map_camera.translation, colour_centre[:3], atol=1e-5)  # rotations are orthonormalised
     assert any("reprojected" in note for note in summary.notes)
+
+
+def test_the_command_line_can_keep_the_depth_as_given(team_shared, tmp_path):
+    from backend.cli import main as rag3dsg
+
+    src = str(team_shared / "data" / "7scenes-redkitchen")
+    for flags, fx in (([], SEVEN_SCENES_KINECT.color.fx), (["--no-register-depth"], 585.0)):
+        out = tmp_path / f"capture{len(flags)}"
+        assert rag3dsg(["convert", "7scenes", src, "--out", str(out), "--max-frames", "1", *flags]) == 0
+        assert next(iter(CaptureReader(out, CaptureReaderConfig()))).intrinsics.fx == fx

@@ -10,6 +10,7 @@ import pytest
 
 from backend.ingest.frames import PosedFrame
 from backend.perception import yolox
+from backend.perception.support_plane import SupportPlaneConfig
 from backend.perception.depth_segments import (
     segment_extent,
     DepthRefineConfig,
@@ -17,7 +18,7 @@ from backend.perception.depth_segments import (
     DetectorSegmenterConfig,
     EdgeConfig,
     RgbdSegmentConfig,
-    SupportPlaneConfig,
+
     depth_edges,
     dominant_depth_mode,
     make_masks_exclusive,

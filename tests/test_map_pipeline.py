@@ -140,3 +140,28 @@ def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_
         for path in (tmp_path / run).rglob("*"):
             if path.is_file() and path.suffix in (".json", ".yaml"):
                 assert "sk-test-never-logged" not in path.read_text()
+
+
+def test_a_vlm_that_cannot_tell_abstains_and_never_names_a_node(sim_capture, tmp_path, monkeypatch):
+    """The abstention rule holds for an endpoint VLM too: answers such as "I cannot tell." never
+    form a consensus; with no name from anyone a node is "unknown" with reliability 0."""
+    from tests.doubles.openai_server import FakeOpenAIServer, Scripted
+
+    def cannot_tell(request):
+        if "object_relation" in "\n".join(request.texts()):
+            return Scripted('{"object_relation": "near", "reason": "close"}')
+        return Scripted("I cannot tell what this is.")
+
+    monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
+    with FakeOpenAIServer(cannot_tell) as server:
+        assert rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
+                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
+                        "--providers.vlm", "endpoint", "--providers.vlm-endpoint.base-url", server.base_url,
+                        "--providers.vlm-endpoint.model", "llava-test", "--providers.vlm-endpoint.api-key-env",
+                        "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir", str(tmp_path / "cache"),
+                        "--viz.no-enabled", "--maintenance.min-observations", "1", "--out", str(tmp_path / "run")]) == 0
+    nodes = json.loads((tmp_path / "run" / "graph.json").read_text())["nodes"]
+    assert nodes
+    for node in nodes:
+        assert node["caption"] == "unknown" and node["reliability"] == 0.0, node
+        assert "abstained" in node["caption_rule"]

@@ -79,9 +79,10 @@ def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_sh
     result = built.map
     assert built.graph.provenance["providers"]["captioner"] == "yolox-captioner"
     captions = [n.caption for n in built.graph.nodes]
-    # YOLOX-Nano names the table and the mugs from their crops; the chairs' best crops (a few
-    # slats of a backrest) it does not, so they stay "object" (see the semantics issue note).
-    assert "dining table" in captions and "cup" in captions, captions
+    # Crops are named by the detections they were cut from: the chairs too, whose crops (a few
+    # slats of a backrest) YOLOX-Nano found nothing in when it was run again on the crop alone.
+    assert "dining table" in captions and "cup" in captions and "chair" in captions, captions
+    assert "object" not in captions and "unknown" not in captions, captions
     labels = [majority_label(o) for o in result.objects]
     assert labels.count("dining table") == 1, labels
     assert labels.count("chair") >= 2, labels

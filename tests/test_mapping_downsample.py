@@ -123,3 +123,15 @@ def test_cap_points_keeps_a_seeded_ordered_subset() -> None:
     assert cap_points(pts, cols, 0, (1,))[0] is pts and cap_points(pts, cols, 10, (1,))[0] is pts
     with pytest.raises(ValueError, match="max_points"):
         cap_points(pts, cols, -1, (1,))
+
+
+def test_draw_seeds_keep_the_historical_draws_at_seed_zero_and_change_with_the_config_seed():
+    from backend.mapping.downsample import cap_points, draw_seed
+
+    assert draw_seed(0, 4, 7) == (4, 7) and draw_seed(3, 4, 7) == (3, 4, 7)
+    points = np.arange(300, dtype=float).reshape(100, 3)
+    colors = np.zeros((100, 3), np.float32)
+    a, _ = cap_points(points, colors, 10, draw_seed(0, 4, 7))
+    b, _ = cap_points(points, colors, 10, draw_seed(0, 4, 7))
+    c, _ = cap_points(points, colors, 10, draw_seed(1, 4, 7))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)

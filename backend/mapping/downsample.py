@@ -128,6 +128,13 @@ def downsample(
     return pts, cols, voxel
 
 
+def draw_seed(config_seed: int, *keys: int) -> tuple[int, ...]:
+    """The generator seed of one draw: the config's seed with the keys that tell draws apart (an
+    object's id and observation count, a frame and segment index). Seed 0 is the keys alone, the
+    draws every run made before the seed was configurable."""
+    return tuple(keys) if config_seed == 0 else (int(config_seed), *keys)
+
+
 def cap_points(
     points: np.ndarray, colors: np.ndarray, max_points: int, seed: Sequence[int]
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -74,7 +74,7 @@ from typing import Literal, Optional, Union
 import numpy as np
 
 from backend.mapping.baseline import FixedVoxelConfig, FixedVoxelPolicy
-from backend.mapping.downsample import Box, SampleConfig, bounds, cap_points, downsample
+from backend.mapping.downsample import Box, SampleConfig, bounds, cap_points, downsample, draw_seed
 from backend.mapping.objects import Crop, LocalObject, MapObject
 from backend.mapping.overlap import CandidateRows, ObjectGeometry, nn_count, nn_ratio, overlaps_that_can_win, ratio_to
 
@@ -102,6 +102,8 @@ class FusionConfig:
     """A local object is a candidate only for global objects of its kind: labelled ones whose most frequent label is its own, or (unlabelled) ones without label votes."""
     max_points_per_object: int = 20000
     """Cap on a global object's points after each re-downsampling, a seeded random subset (0 = no cap)."""
+    seed: int = 0
+    """Seed of that random subset (with the object's id and observation count)."""
     top_k_crops: int = 5
     """Crops kept per object, the most confident first."""
     match_objects_created_this_frame: bool = False
@@ -375,7 +377,8 @@ class ObjectMap:
     def _set_points(self, obj: MapObject, points: np.ndarray, colors: np.ndarray, box: Optional[Box] = None) -> None:
         """Re-downsample and cap `points` (whose box is `box`, when known) as the object's cloud."""
         pts, cols, _ = downsample(points, colors, self.policy.sample, box)
-        obj.points, obj.colors = cap_points(pts, cols, self.config.max_points_per_object, (obj.id, obj.n_observations))
+        obj.points, obj.colors = cap_points(pts, cols, self.config.max_points_per_object,
+                                            draw_seed(self.config.seed, obj.id, obj.n_observations))
         self._geometry.pop(obj.id, None)
 
     # edits used by maintenance ----------------------------------------------------------

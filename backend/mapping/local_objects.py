@@ -27,7 +27,7 @@ from typing import Literal
 import numpy as np
 
 from backend.ingest.frames import PosedFrame
-from backend.mapping.downsample import SampleConfig, cap_points, downsample
+from backend.mapping.downsample import SampleConfig, cap_points, downsample, draw_seed
 from backend.mapping.objects import Crop, LocalObject
 from backend.perception.base import Detection
 
@@ -68,6 +68,8 @@ class LocalExtractionConfig:
     back-projection (0 = all): a wall or floor fills 10^5 pixels that its coarse dynamic voxel averages away."""
     max_points: int = 5000
     """Cap on a local object's points after downsampling, a seeded random subset (0 = no cap; ConceptGraphs: 5000)."""
+    seed: int = 0
+    """Seed of that random subset (with the frame and segment index)."""
     keep_crop_pixels: bool = True
     """Keep each crop's RGB pixels and mask (False keeps only its box)."""
     crop_padding_px: int = 10
@@ -219,7 +221,7 @@ def extract_local_objects(
         points, colors, _ = downsample(points, colors, sample)
         if len(points) < max(config.min_points, 1):
             continue
-        points, colors = cap_points(points, colors, config.max_points, (frame.index, index))
+        points, colors = cap_points(points, colors, config.max_points, draw_seed(config.seed, frame.index, index))
         crop = _crop(frame, det, points.mean(axis=0), config)
         result.append(
             LocalObject(points, colors, embedding / norm, crop, label=det.label, gt_votes=dict(det.gt_votes))

@@ -95,12 +95,13 @@ def frame_zero(team_shared: Path) -> PosedFrame:
     return PosedFrame(0, 0, rgb, depth / 1000.0, intrinsics, Pose.identity())
 
 
-def frame_zero_objects(team_shared: Path) -> list[MapObject]:
-    """Frame 0's segments (YOLOX-Nano boxes refined with depth, and RGB-D segments) as one-view objects.
-    Their embeddings are a fixed vector: the embedder is not under test here."""
+def frame_zero_objects(team_shared: Path, rgbd_segments: bool = False) -> list[MapObject]:
+    """Frame 0's segments (YOLOX-Nano boxes refined with depth, and with `rgbd_segments` the
+    class-agnostic RGB-D segments) as one-view objects. Their embeddings are a fixed vector: the
+    embedder is not under test here."""
     frame = frame_zero(team_shared)
     yolox = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
-    detections = DetectorSegmenter(DetectorSegmenterConfig(yolox=yolox)).segment(frame)
+    detections = DetectorSegmenter(DetectorSegmenterConfig(yolox=yolox, rgbd_segments=rgbd_segments)).segment(frame)
     for d in detections:
         d.embedding = np.ones(8, np.float32) / np.sqrt(8)
     local = extract_local_objects(frame, detections, LocalExtractionConfig(), SampleConfig())
@@ -123,7 +124,7 @@ def test_a_real_crop_detected_as_a_chair_is_captioned_chair(team_shared):
 
 
 def test_a_real_node_whose_answers_all_abstain_is_not_object_with_reliability_one(team_shared):
-    objects = [o for o in frame_zero_objects(team_shared) if o.crops[0].label is None]
+    objects = [o for o in frame_zero_objects(team_shared, rgbd_segments=True) if o.crops[0].label is None]
     model = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
     providers = SemanticProviders(DetectorCaptioner(DetectorCaptionerConfig(yolox=model)), RuleBackgroundJudge(),
                                   RuleCaptionMerger(), GeometricRelationJudge())

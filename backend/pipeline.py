@@ -86,6 +86,8 @@ class MapResult:
     """Simulation only: like `seen_pixels` but over all pixels, whatever their depth."""
     fusion_stats: FusionStats = field(default_factory=FusionStats)
     """Fusion's counters summed over the capture (merges, new objects, nearest-neighbour tests)."""
+    skipped: Counter = field(default_factory=Counter)
+    """Boxes and segments perception and local extraction left out, by reason (degenerate or too small)."""
 
 
 def load_world_beside(capture: Path) -> World | None:
@@ -138,6 +140,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         viz = RerunLog(out / "map.rrd", config.viz)
 
     seconds = Counter()
+    skipped: Counter = Counter()
     seen_pixels: Counter = Counter()
     seen_any_depth: Counter = Counter()
     frames = 0
@@ -147,7 +150,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         detections = segmenter.segment(frame)
         embedder.embed(frame, detections)
         t1 = time.perf_counter()
-        local_objects = extract_local_objects(frame, detections, config.local, sample)
+        local_objects = extract_local_objects(frame, detections, config.local, sample, skipped)
         t2 = time.perf_counter()
         object_map.integrate(local_objects, frame.index)
         maintainer.after_frame(object_map)
@@ -185,7 +188,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         if own_viz:
             viz.close()
     return MapResult(objects, frames, reader.stats, seen_pixels, dict(seconds), out, world, seen_any_depth,
-                     object_map.totals)
+                     object_map.totals, segmenter.skipped() + skipped)
 
 
 @dataclass
@@ -303,6 +306,7 @@ def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProvide
         "background_nodes": sum(n.is_background for n in graph.nodes),
         "edges": len(graph.edges),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        "skipped": dict(sorted(mapped.skipped.items())),
         "usage": {"calls": usage.calls, "cached_calls": usage.cached_calls, "prompt_tokens": usage.prompt_tokens,
                   "completion_tokens": usage.completion_tokens, "cost_usd": round(usage.cost_usd, 6),
                   "by_role": usage.by_role},

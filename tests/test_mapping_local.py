@@ -132,6 +132,12 @@ def test_small_or_depthless_segments_are_skipped() -> None:
     dets = [detection(rect(0, 0, 3, 3)), detection(rect(60, 0, 80, 20)), detection(rect(20, 20, 30, 30))]
     objects = extract_local_objects(frame(depth), dets, PLAIN, SampleConfig())
     assert len(objects) == 1 and len(objects[0].points) == 100
+    # Skipped, not raised, and counted by reason.
+    from collections import Counter
+
+    skipped = Counter()
+    extract_local_objects(frame(depth), dets, PLAIN, SampleConfig(), skipped)
+    assert skipped == {"segment with too few pixels of usable depth": 2}
 
 
 def test_downsampling_uses_the_objects_dynamic_voxel() -> None:

@@ -69,6 +69,9 @@ def test_two_builds_of_the_same_real_capture_give_the_same_graph(kitchen_capture
         graphs.append(graph_without_run_paths(tmp_path / run / "graph.json"))
     assert graphs[0] == graphs[1]
     assert len(json.loads(graphs[0])["nodes"]) >= 5
+    # What perception and local extraction left out is counted, by reason, in metrics.json.
+    skipped = json.loads((tmp_path / "a" / "metrics.json").read_text(encoding="utf-8"))["skipped"]
+    assert skipped and all(isinstance(n, int) and n > 0 for n in skipped.values()), skipped
 
 
 @pytest.mark.slow

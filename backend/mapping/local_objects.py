@@ -21,6 +21,7 @@ of eps / 2 28 ms, with the same recall. Open3D's statistical and radius filters 
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Literal
 
@@ -175,13 +176,15 @@ def extract_local_objects(
     detections: list[Detection],
     config: LocalExtractionConfig,
     sample: SampleConfig,
+    skipped: Counter | None = None,
 ) -> list[LocalObject]:
     """Lift a frame's segments to map-frame local objects; segments left with too few points are skipped.
 
     `Crop.box_xyxy` is the cropped region: the detection box grown by `crop_padding_px` and
     clamped to the image. `Crop.view_direction` points from the camera centre to the object's
-    centroid (mean of its points), in the map frame.
+    centroid (mean of its points), in the map frame. `skipped` counts the segments left out, by reason.
     """
+    skipped = skipped if skipped is not None else Counter()
     height, width = frame.depth_m.shape
     if frame.rgb.shape[:2] != (height, width):
         raise ValueError(f"frame {frame.index}: rgb is {frame.rgb.shape[:2]} but depth is {(height, width)}")
@@ -205,6 +208,7 @@ def extract_local_objects(
         window &= valid_depth[by0:by1, bx0:bx1]
         vs, us = np.nonzero(window)
         if len(us) < max(config.min_points, 1):
+            skipped["segment with too few pixels of usable depth"] += 1
             continue
         if config.max_mask_pixels and len(us) > config.max_mask_pixels:
             step = int(np.ceil(np.sqrt(len(us) / config.max_mask_pixels)))
@@ -217,9 +221,11 @@ def extract_local_objects(
         keep = inlier_mask(points, voxel, config)
         points, colors = points[keep], colors[keep]
         if len(points) < max(config.min_points, 1):
+            skipped["segment with too few points after outlier removal"] += 1
             continue
         points, colors, _ = downsample(points, colors, sample)
         if len(points) < max(config.min_points, 1):
+            skipped["segment with too few points after downsampling"] += 1
             continue
         points, colors = cap_points(points, colors, config.max_points, draw_seed(config.seed, frame.index, index))
         crop = _crop(frame, det, points.mean(axis=0), config)

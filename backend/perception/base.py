@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -35,6 +36,10 @@ class Segmenter(ABC):
     """Frame -> class-agnostic (or labelled) 2D segments."""
 
     name: str = "segmenter"
+
+    def skipped(self) -> Counter:
+        """What the segmenter has dropped so far, by reason (none unless a provider counts it)."""
+        return Counter()
 
     @abstractmethod
     def segment(self, frame: PosedFrame) -> list[Detection]: ...

@@ -10,6 +10,7 @@ components of the non-edge pixels.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from typing import Optional, Protocol
 
@@ -257,9 +258,11 @@ def _central(n: int, fraction: float) -> tuple[int, int]:
 
 
 def rgbd_segments(
-    frame: PosedFrame, claimed: Optional[np.ndarray], config: RgbdSegmentConfig, edges: Optional[np.ndarray] = None
+    frame: PosedFrame, claimed: Optional[np.ndarray], config: RgbdSegmentConfig, edges: Optional[np.ndarray] = None,
+    skipped: Optional[Counter] = None,
 ) -> list[Detection]:
-    """Class-agnostic smooth regions (walls, floor and unlabelled objects alike), label None."""
+    """Class-agnostic smooth regions (walls, floor and unlabelled objects alike), label None.
+    `skipped` counts the segments dropped for their extent."""
     if edges is None:
         edges = depth_edges(frame.depth_m, config.edges, frame.intrinsics)
     free = ~edges
@@ -273,6 +276,8 @@ def rgbd_segments(
     detections = []
     for label in order[: config.max_segments]:
         if config.max_extent_m > 0 and segment_extent(frame, labels == label) > config.max_extent_m:
+            if skipped is not None:
+                skipped["RGB-D segment wider than max_extent_m"] += 1
             continue
         x, y, bw, bh = (int(v) for v in stats[label, :4])
         detections.append(
@@ -356,6 +361,11 @@ class DetectorSegmenter(Segmenter):
 
             detector = YoloxDetector(self.config.yolox)
         self.detector = detector
+        self._skipped: Counter = Counter()
+
+    def skipped(self) -> Counter:
+        """Boxes and segments dropped so far, by reason."""
+        return Counter(self._skipped)
 
     def segment(self, frame: PosedFrame) -> list[Detection]:
         edges = depth_edges(frame.depth_m, self.config.refine.edges, frame.intrinsics)
@@ -368,8 +378,12 @@ class DetectorSegmenter(Segmenter):
             mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics, self.config.refine, up)
             if mask is not None:
                 refined.append((box, mask))
+            else:
+                self._skipped["detector box without a depth-coherent mask"] += 1
         if self.config.exclusive_masks:
+            before = len(refined)
             refined = make_masks_exclusive(refined, self.config.min_kept_fraction)
+            self._skipped["mask mostly another detection's (exclusive masks)"] += before - len(refined)
         detections = []
         claimed = np.zeros(frame.depth_m.shape, dtype=bool)
         for box, mask in refined:
@@ -379,5 +393,6 @@ class DetectorSegmenter(Segmenter):
             )
         if self.config.rgbd_segments:
             same_edges = self.config.segments.edges == self.config.refine.edges
-            detections += rgbd_segments(frame, claimed, self.config.segments, edges if same_edges else None)
+            detections += rgbd_segments(frame, claimed, self.config.segments, edges if same_edges else None,
+                                        self._skipped)
         return detections

@@ -79,13 +79,12 @@ def test_twenty_builds_of_the_real_capture_with_twenty_plane_seeds_never_raise(k
     """The support-plane cut crashed 2 builds in 3 on real frames (a degenerate RANSAC plane).
     Builds are deterministic now, so the same build twenty times would draw the same planes:
     each build here draws others (seed 0..19) over the whole capture at the default stride."""
-    nodes = []
     for seed in range(20):
         config = kitchen_build_config(kitchen_capture, tmp_path / f"run{seed}", team_shared)
         config.viz.enabled = False
         config.perception.yolox_depth.refine.support.seed = seed
-        nodes.append(len(build_graph(config).graph.nodes))
-    assert min(nodes) >= 10, nodes
+        captions = {n.caption for n in build_graph(config).graph.nodes}
+        assert {"dining table", "chair", "cup"} <= captions, (seed, captions)
 
 
 def frame_zero(team_shared: Path) -> PosedFrame:

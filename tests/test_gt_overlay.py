@@ -105,19 +105,21 @@ def test_count_visible_rewrites_only_frames_visible(tmp_path: Path, monkeypatch:
     assert written == data
 
 
-def test_gt_boxes_seen_in_the_capture(team_shared: Path) -> None:
-    """Each non-structural box holds depth points in the first of its checked frames' capture."""
-    capture = Path(__file__).resolve().parents[1] / "runs" / "kitchen" / "capture"
-    if not (team_shared / "data" / "7scenes-redkitchen").is_dir() or not capture.is_dir():
-        pytest.skip(f"needs {team_shared}/data/7scenes-redkitchen converted into {capture} "
-                    "(rag3dsg convert 7scenes ... --out runs/kitchen/capture)")
+def test_gt_boxes_hold_depth_in_the_frames_they_were_checked_in(team_shared: Path, tmp_path: Path) -> None:
+    """Each box was checked in frames where it holds >= 200 depth points (the file's `method`): on
+    the capture `rag3dsg convert 7scenes` writes today, it still does in the checked frames."""
+    from backend.cli import main as rag3dsg
     from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig
 
+    capture = tmp_path / "capture"
+    assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(capture)]) == 0
     objects = yaml.safe_load(GT_FILE.read_text())["objects"]
-    wanted = {o["id"]: set(o["checked_in_frames"]) for o in objects if o["frames_visible"] > 0}
-    seen: dict[int, int] = dict.fromkeys(wanted, 0)
+    wanted = {o["id"]: set(o["checked_in_frames"]) for o in objects}
+    points: dict[int, list[int]] = {i: [] for i in wanted}
     for frame in CaptureReader(capture, CaptureReaderConfig(frame_stride=1)):
         for o in objects:
-            if o["id"] in wanted and frame.index in wanted[o["id"]]:
-                seen[o["id"]] = max(seen[o["id"]], depth_points_in_box(Box.from_entry(o), frame))
-    assert all(n > 0 for n in seen.values()), {i: n for i, n in seen.items() if n == 0}
+            if frame.index in wanted[o["id"]]:
+                points[o["id"]].append(depth_points_in_box(Box.from_entry(o), frame))
+    assert all(len(points[i]) == len(wanted[i]) for i in wanted)
+    short = {i: n for i, n in points.items() if min(n) < 200}
+    assert not short, short

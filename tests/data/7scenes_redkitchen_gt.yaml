@@ -92,7 +92,7 @@ objects:
   yaw: -0.424
   structural: false
   frames_visible: 104
-  checked_in_frames: [80, 100, 110, 130, 140, 175]
+  checked_in_frames: [100, 110, 130, 140, 175]
 - id: 7
   category: chair
   synonyms: [dining chair, wooden chair]

@@ -72,13 +72,19 @@ class GroundTruthObject:
 
     def contains(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Boolean mask of the N x 3 `points` inside the box grown by `margin` on every face."""
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        d = pts - np.asarray(self.center, dtype=float)
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        local_x = c * d[:, 0] + s * d[:, 1]  # rotate by -yaw into the box's own axes
-        local_y = -s * d[:, 0] + c * d[:, 1]
-        half = np.asarray(self.extent, dtype=float) / 2.0 + margin
-        return (np.abs(local_x) <= half[0]) & (np.abs(local_y) <= half[1]) & (np.abs(d[:, 2]) <= half[2])
+        return points_in_box(points, self.center, self.extent, self.yaw, margin)
+
+
+def points_in_box(points: np.ndarray, center, extent, yaw: float, margin: float = 0.0) -> np.ndarray:
+    """Boolean mask of the N x 3 `points` inside the box (centre, full extent along its own axes,
+    `yaw` radians about +z) grown by `margin` on every face."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    d = pts - np.asarray(center, dtype=float)
+    c, s = math.cos(yaw), math.sin(yaw)
+    local_x = c * d[:, 0] + s * d[:, 1]  # rotate by -yaw into the box's own axes
+    local_y = -s * d[:, 0] + c * d[:, 1]
+    half = np.asarray(extent, dtype=float) / 2.0 + margin
+    return (np.abs(local_x) <= half[0]) & (np.abs(local_y) <= half[1]) & (np.abs(d[:, 2]) <= half[2])
 
 
 @dataclass(frozen=True)

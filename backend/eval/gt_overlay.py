@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 import yaml
 
+from backend.eval.ground_truth import points_in_box
 from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig
 from backend.ingest.frames import PosedFrame
 from shared.camera import CameraIntrinsics
@@ -63,8 +64,7 @@ class Box:
 
     def contains(self, points: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
         """Boolean mask of the N x 3 map points inside the box grown by `margin_m` on every side."""
-        local = (np.asarray(points, float) - self.center) @ self.rotation()
-        return np.all(np.abs(local) <= self.extent / 2.0 + margin_m, axis=-1)
+        return points_in_box(points, self.center, self.extent, self.yaw, margin_m)
 
 
 def _camera_points(points_map: np.ndarray, frame: PosedFrame) -> np.ndarray:

@@ -247,3 +247,35 @@ def test_config_rejects_bad_values():
         Ch110Config(reconnect_interval_s=-1.0)
     with pytest.raises(ValueError, match="rate_warning_fraction"):
         Ch110Config(rate_warning_fraction=1.5)
+
+
+def test_a_crc_valid_frame_with_a_zero_quaternion_or_a_nan_is_dropped_and_counted_and_the_stream_goes_on(link):
+    """Issue 14 (4): one such frame stopped `edge-agent run` when its sample reached the message
+    builder. Now the sample is dropped at the edge, counted by reason, and every sample delivered
+    encodes as a sensor_msgs/Imu."""
+    from dataclasses import replace
+
+    from shared import messages
+
+    packets = [as_float32(p) for p in packets_from_record(simulated_record(6))]
+    bad = [replace(packets[1], quat_wxyz=(0.0, 0.0, 0.0, 0.0)), replace(packets[3], acc_g=(float("nan"), 0.0, 1.0))]
+    stream = [packets[0], bad[0], packets[2], bad[1], packets[4], packets[5]]
+    device = PtyDevice(link)
+    collector = Collector()
+    driver = Ch110Imu(fast_config(link))
+    try:
+        driver.start(collector)
+        wait_until(lambda: driver.stats.connected, 2.0, "the driver to open the port")
+        device.write(b"".join(encode_frame(p) for p in stream))
+        wait_until(lambda: collector.count() == 4, 2.0, "the four good samples")
+        time.sleep(0.1)
+    finally:
+        driver.stop()
+        device.close()
+    assert collector.count() == 4
+    assert dict(driver.invalid_samples) == {"orientation not a unit quaternion": 1, "non-finite acc_g": 1}
+    assert driver.stats.errors == 2 and "dropped a sample" in driver.stats.last_error
+    for sample in collector.samples:
+        assert abs(np.linalg.norm(sample.orientation_xyzw) - 1.0) < 1e-12
+        messages.encode(messages.imu(sample.host_receive_ns, "imu", sample.linear_acceleration,
+                                     sample.angular_velocity, sample.orientation_xyzw))

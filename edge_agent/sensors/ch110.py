@@ -273,21 +273,44 @@ class MsCounterUnwrapper:
         return (self.wraps * MS_COUNTER_WRAP + ms) * 1_000_000
 
 
+QUATERNION_NORM_TOLERANCE = 1e-3
+"""How far from 1 a packet's quaternion norm may be. The wire's float32 components leave it within
+about 1e-7 of 1; a zero or scaled quaternion is a damaged sample, not rounding."""
+
+
+def packet_problem(packet: Ch110Packet) -> str | None:
+    """Why the packet cannot become an IMU sample (a CRC-valid frame may still carry a NaN or a zero
+    quaternion), or None when it can."""
+    for name in ("acc_g", "gyr_dps", "mag_ut", "quat_wxyz"):
+        if not all(math.isfinite(v) for v in getattr(packet, name)):
+            return f"non-finite {name}"
+    norm = math.sqrt(sum(v * v for v in packet.quat_wxyz))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        return "orientation not a unit quaternion"
+    return None
+
+
 def to_imu_sample(packet: Ch110Packet, host_receive_ns: int, unwrapper: MsCounterUnwrapper,
                   g_mps2: float = WIRE_G_MPS2) -> ImuSample:
-    """SI units: g -> m/s^2 (times g_mps2), deg/s -> rad/s, quaternion w,x,y,z -> x,y,z,w.
+    """SI units: g -> m/s^2 (times g_mps2), deg/s -> rad/s, quaternion w,x,y,z -> x,y,z,w (normalised:
+    float32 rounding leaves it up to ~1e-7 off unit length). Check `packet_problem` first; a packet
+    it rejects raises ValueError here.
 
     `stamp_ns` stays None: the device clock is aligned to the host's by the sync stage.
     """
     if not (math.isfinite(g_mps2) and g_mps2 > 0):
         raise ValueError(f"g_mps2 must be positive and finite, got {g_mps2}")
+    problem = packet_problem(packet)
+    if problem is not None:
+        raise ValueError(f"CH110 packet at device time {packet.system_time_ms} ms: {problem}")
+    quat = np.asarray(packet.quat_wxyz, dtype=float)
     return ImuSample(
         device_stamp_ns=unwrapper.unwrap_ns(packet.system_time_ms),
         host_receive_ns=int(host_receive_ns),
         stamp_ns=None,
         linear_acceleration=np.asarray(packet.acc_g, dtype=float) * g_mps2,
         angular_velocity=np.radians(np.asarray(packet.gyr_dps, dtype=float)),
-        orientation_xyzw=quat_wxyz_to_xyzw(packet.quat_wxyz),
+        orientation_xyzw=quat_wxyz_to_xyzw(quat / np.linalg.norm(quat)),
         magnetic_field_ut=np.asarray(packet.mag_ut, dtype=float),
     )
 

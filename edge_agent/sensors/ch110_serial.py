@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import Counter
 import threading
 from dataclasses import dataclass, replace
 from typing import Optional
@@ -22,6 +23,7 @@ import serial
 from edge_agent.sensors.base import SampleCallback, SensorSource
 from edge_agent.sensors.ch110 import (
     MAX_PAYLOAD_SIZE, WIRE_G_MPS2, Ch110Parser, Ch110ParserStats, MsCounterUnwrapper, max_frame_rate_hz,
+    packet_problem,
     to_imu_sample,
 )
 from shared.timeutil import monotonic_ns, wall_clock_ns
@@ -94,6 +96,8 @@ class Ch110Imu(SensorSource):
         self.measured_rate_hz = 0.0
         """Packets per second over the last full rate window (0 until one has passed)."""
         self.callback_errors = 0
+        self.invalid_samples: Counter = Counter()
+        """CRC-valid packets dropped because they cannot be IMU samples, by reason (packet_problem)."""
         self._lock = threading.Lock()
         self._thread: Optional[threading.Thread] = None
         self._port: Optional[serial.Serial] = None
@@ -192,6 +196,14 @@ class Ch110Imu(SensorSource):
             packets = self.parser.feed(data)
             self.stats.errors += self.parser.stats.crc_errors + self.parser.stats.length_errors - before
         for packet in packets:
+            problem = packet_problem(packet)
+            if problem is not None:  # drop this sample only; the capture goes on
+                self.invalid_samples[problem] += 1
+                self.stats.errors += 1
+                self.stats.last_error = f"dropped a sample: {problem}"
+                if sum(self.invalid_samples.values()) in (1, 1000) or sum(self.invalid_samples.values()) % 10000 == 0:
+                    log.warning("CH110: dropped a sample (%s); %s so far", problem, dict(self.invalid_samples))
+                continue
             sample = to_imu_sample(packet, received, self.unwrapper, self.config.g_mps2)
             try:
                 callback(sample)

@@ -129,6 +129,12 @@ def build_command(args: Sequence[str]) -> int:
     result = build_graph(config, progress=_stage_bars())
     print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
           f"metrics.json, graph.rrd")
+    failures = result.metrics.get("provider_failures") or {}
+    if failures:
+        kinds = "; ".join(f"{role}: " + ", ".join(f"{n} {kind}" for kind, n in counts.items())
+                          for role, counts in failures.items())
+        print(f"rag3dsg build: {result.metrics['failed_share']:.0%} of the provider requests failed and fell back "
+              f"(the objects they concern stay unnamed or unrelated): {kinds}; see metrics.json", file=sys.stderr)
     for key in ("mapping", "graph"):
         if key in result.metrics:
             print(f"  {key}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"

@@ -299,6 +299,8 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
 def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProviders, seconds: dict[str, float]) -> dict:
     """metrics.json: sizes, timings, provider usage and, on simulated captures, accuracy."""
     usage = providers.usage()
+    failures = providers.failures()
+    failed = sum(n for kinds in failures.values() for n in kinds.values())
     metrics: dict = {
         "frames": mapped.frames,
         "objects": len(mapped.objects),
@@ -310,6 +312,8 @@ def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProvide
         "usage": {"calls": usage.calls, "cached_calls": usage.cached_calls, "prompt_tokens": usage.prompt_tokens,
                   "completion_tokens": usage.completion_tokens, "cost_usd": round(usage.cost_usd, 6),
                   "by_role": usage.by_role},
+        "provider_failures": failures,
+        "failed_share": round(failed / usage.calls, 4) if usage.calls else 0.0,
     }
     if mapped.world is not None and mapped.seen_pixels:
         from backend.eval.graph_metrics import evaluate_graph

@@ -15,7 +15,7 @@ from backend.semantics.endpoint_providers import (
     EndpointProviders,
     EndpointRelationJudge,
 )
-from backend.semantics.providers import INVALID_CAPTION, ImageQuery, ObjectSummary
+from backend.semantics.providers import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, ObjectSummary
 from tests.doubles.openai_server import FakeOpenAIServer, Scripted
 
 KEY_ENV = "RAG3DSG_TEST_PROVIDER_KEY"
@@ -53,7 +53,7 @@ def test_captioner_asks_with_the_image_and_cleans_the_phrase(server):
     np.testing.assert_array_equal(image, plain.rgb)
     assert first.texts()[0] == load_prompt("caption").system
     server.push(Scripted(content=""))
-    assert captioner.caption(plain) == INVALID_CAPTION and captioner.failures == 1
+    assert captioner.caption(plain) == UNNAMED_CAPTION and captioner.failures == {"empty answer": 1}
 
 
 def test_captioner_with_context_uses_the_rag_prompt_for_the_image_kind(server):
@@ -77,7 +77,7 @@ def test_background_judge_reads_yes_and_no_and_keeps_objects_on_nonsense(server)
                 Scripted(content="maybe"), Scripted(content='{"answer": "perhaps"}'))
     assert judge.is_background(crop(), "a white wall") is True
     assert judge.is_background(crop(), "a chair") is False
-    assert judge.is_background(crop(), "a thing") is False and judge.failures == 1
+    assert judge.is_background(crop(), "a thing") is False and judge.failures == {"unusable answer": 1}
     assert '"a white wall"' in server.requests[0].texts()[-1]
     assert len(server.requests[0].images()) == 1
     # The corrective retry carries the rejected answer back to the model.
@@ -95,7 +95,7 @@ def test_caption_merger_sends_the_captions_with_the_few_shot_rules(server):
     assert json.loads(request.texts()[-1]) == {"reshot_caption": "a sofa", "image_captions": ["a couch", "a grey couch"]}
     assert not request.images()
     assert merger.merge(["a lamp"], "a plant") == INVALID_CAPTION
-    assert merger.merge(["a lamp"], "a lamp stand") == INVALID_CAPTION and merger.failures == 1
+    assert merger.merge(["a lamp"], "a lamp stand") == INVALID_CAPTION and merger.failures == {"unusable answer": 1}
 
 
 def test_relation_judge_sends_boxes_and_validates_the_relation(server):
@@ -113,7 +113,7 @@ def test_relation_judge_sends_boxes_and_validates_the_relation(server):
     assert sent["object2"]["object_tag"] == "desk"
     assert judge.relate(desk, mug).relation == "none"  # "underneath" rejected, then "none of these" accepted
     fallback = judge.relate(mug, desk)
-    assert fallback.relation == "none" and "unusable" in fallback.reason and judge.failures == 1
+    assert fallback.relation == "none" and "unusable" in fallback.reason and judge.failures == {"unusable answer": 1}
     with pytest.raises(ValueError, match="3-vectors"):
         judge.relate(ObjectSummary(id=1, caption="x", center=np.zeros(2), extent=np.ones(3)), desk)
 
@@ -131,3 +131,37 @@ def test_the_provider_set_shares_one_client_and_its_usage(server):
     assert client.usage.by_role == {"caption": 1, "background": 1, "consensus": 1, "relation": 1}
     with pytest.raises(ValueError, match="ChatClient"):
         EndpointCaptioner(object())
+
+
+def test_an_endpoint_that_refuses_or_fails_degrades_each_role_to_its_fallback_and_counts_it(server):
+    """Issue 14 (5): one HTTP 400 (or a 500 after the retries) raised ChatEndpointError out of the build."""
+    client = client_for(server)
+    captioner, judge = EndpointCaptioner(client), EndpointBackgroundJudge(client)
+    merger, relation = EndpointCaptionMerger(client), EndpointRelationJudge(client)
+    a = ObjectSummary(1, "mug", np.zeros(3), np.full(3, 0.1))
+    b = ObjectSummary(2, "table", np.array([0.0, 0.0, -0.4]), np.array([1.0, 1.0, 0.7]))
+    server.push(Scripted(status=400), Scripted(status=500), Scripted(status=500), Scripted(status=400),
+                Scripted(status=400))
+    assert captioner.caption(crop()) == UNNAMED_CAPTION  # 400: refused at once
+    assert judge.is_background(crop(), "a mug") is False  # 500, retried once, 500 again
+    assert merger.merge(["mug"], "mug") == INVALID_CAPTION
+    answer = relation.relate(a, b)
+    assert answer.relation == "none" and "endpoint error" in answer.reason
+    for provider in (captioner, judge, merger, relation):
+        assert provider.failures == {"endpoint error": 1}, provider
+
+
+def test_a_caption_that_is_not_a_noun_phrase_is_unusable_and_an_empty_answer_is_not_cached(server, tmp_path):
+    from backend.llm.json_answers import parse_caption
+
+    assert parse_caption("x" * 5_000_000) == INVALID_CAPTION  # one 5 MB "word"
+    assert parse_caption('}{ "caption": 1') == INVALID_CAPTION
+    assert parse_caption("a mug (white)") == "a mug (white)" and parse_caption("a 3-seat sofa") == "a 3-seat sofa"
+    client = ChatClient(ChatClientConfig(base_url=server.base_url, model="llava-test", api_key_env=KEY_ENV,
+                                         max_retries=1, initial_backoff_s=0.01, max_backoff_s=0.01,
+                                         cache_dir=str(tmp_path / "cache")))
+    captioner = EndpointCaptioner(client)
+    server.push(Scripted(content=""), Scripted(content="a chair"))
+    assert captioner.caption(crop()) == UNNAMED_CAPTION
+    assert captioner.caption(crop()) == "a chair"  # asked again, not answered from the cache
+    assert len(server.requests) == 2 and captioner.failures == {"empty answer": 1}

@@ -166,3 +166,43 @@ def test_a_vlm_that_cannot_tell_abstains_and_never_names_a_node(sim_capture, tmp
     for node in nodes:
         assert node["caption"] == "unknown" and node["reliability"] == 0.0, node
         assert "abstained" in node["caption_rule"]
+
+
+def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_and_counts_each_kind(
+        sim_capture, tmp_path, monkeypatch, capsys):
+    """Issue 14 (5): 500s, 429s, timeouts, garbage and empty answers on a random fifth of the requests
+    (seeded): the build ends with a graph, no failure names a node, and metrics.json counts each kind."""
+    import random
+
+    from tests.doubles.openai_server import FakeOpenAIServer, Scripted
+
+    draw = random.Random(5)
+    failures = [Scripted(status=500), Scripted(status=429, headers={"Retry-After": "0"}), Scripted(delay_s=1.0),
+                Scripted(content="}{ not json"), Scripted(content="")]
+
+    def flaky(request):
+        if draw.random() < 0.2:
+            return failures[draw.randrange(len(failures))]
+        return endpoint_answer(request)
+
+    monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
+    with FakeOpenAIServer(flaky) as server:
+        code = rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
+                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
+                        "--providers.vlm", "endpoint", "--providers.llm", "endpoint", "--providers.relations", "endpoint",
+                        "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
+                        "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir",
+                        str(tmp_path / "cache"), "--providers.vlm-endpoint.timeout-s", "0.3",
+                        "--providers.vlm-endpoint.max-retries", "1", "--providers.vlm-endpoint.initial-backoff-s", "0.01",
+                        "--providers.vlm-endpoint.max-backoff-s", "0.01", "--viz.no-enabled",
+                        "--maintenance.min-observations", "1", "--out", str(tmp_path / "run")])
+    assert code == 0
+    graph = json.loads((tmp_path / "run" / "graph.json").read_text())
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert graph["nodes"]
+    kinds = {kind for counts in metrics["provider_failures"].values() for kind in counts}
+    assert "endpoint error" in kinds and kinds & {"empty answer", "unusable answer"}, metrics["provider_failures"]
+    assert 0 < metrics["failed_share"] < 0.5
+    for node in graph["nodes"]:
+        assert node["caption"] not in ("", "}{ not json") and not (node["caption"] == "unknown" and node["reliability"] > 0)
+    assert "provider requests failed and fell back" in capsys.readouterr().err

@@ -252,7 +252,7 @@ class ChatClient:
         prompt_tokens = int(getattr(usage, "prompt_tokens", 0) or 0)
         completion_tokens = int(getattr(usage, "completion_tokens", 0) or 0)
         self._count(role, prompt_tokens, completion_tokens, cached=False)
-        if self._cache is not None and key is not None:
+        if self._cache is not None and key is not None and text.strip():  # an empty answer is asked again next run
             self._cache.put(key, CachedAnswer(text, prompt_tokens, completion_tokens, self.config.model,
                                               rendered.name, rendered.version, role))
         return ChatReply(text, prompt_tokens, completion_tokens, cached=False)

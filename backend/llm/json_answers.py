@@ -199,11 +199,19 @@ class RelationReply:
 _CAPTION_LEAD = re.compile(r"^(?:the\s+)?(?:central\s+|main\s+)?(?:object|item|thing)\s+(?:in the (?:image|picture)\s+)?is\s+", re.I)
 
 
+_CAPTION_WORD = re.compile(r"^[(]?[^\W_][\w'\-.,()/&]*$")
+"""A word of a caption: letters, digits and the punctuation of noun phrases ("3-seat", "tv/monitor")."""
+MAX_WORD_CHARS = 32
+"""No word of a real caption is longer; a longer one is garbage (a 5 MB "word" once passed the word cap)."""
+
+
 def parse_caption(text: str, max_words: int = 8) -> str:
     """A VLM's caption as a short noun phrase ("The object is a red chair." -> "a red chair").
 
     Only the first line is kept; an empty answer gives INVALID_CAPTION. Longer answers are cut
-    to `max_words` words so that one talkative reply cannot dominate the text embeddings.
+    to `max_words` words so that one talkative reply cannot dominate the text embeddings. An
+    answer with a word that is not one (brackets, code, control characters, over MAX_WORD_CHARS
+    characters) is INVALID_CAPTION: a caption is a noun phrase, not whatever text came back.
     """
     lines = [line for line in text.strip().splitlines() if line.strip()]
     if not lines:
@@ -213,4 +221,7 @@ def parse_caption(text: str, max_words: int = 8) -> str:
     words = caption.split()
     if not words:
         return INVALID_CAPTION
-    return " ".join(words[:max_words])
+    words = words[:max_words]
+    if any(len(w) > MAX_WORD_CHARS or not _CAPTION_WORD.match(w) for w in words):
+        return INVALID_CAPTION
+    return " ".join(words)

@@ -5,29 +5,32 @@ VLM and the LLM are different servers) and use the versioned prompt files in
 backend/llm/prompts/. They look only at pixels and text: `ImageQuery.instance` (simulation
 ground truth) is ignored.
 
-When the model's answer cannot be used even after one corrective retry, the providers fall
-back instead of stopping the run, and count it in `failures`:
-- captioner: INVALID_CAPTION for an empty answer;
+A request that fails degrades that one answer and never the build. When the endpoint fails
+(`ChatEndpointError`: refused, unreachable or out of retries), answers empty (no choices, no
+text), or gives an answer that cannot be used even after one corrective retry, the provider
+falls back and counts the failure by kind in `failures` (metrics.json `provider_failures`):
+- captioner: UNNAMED_CAPTION, an abstention (the object is never named by a failure);
 - background judge: False (keep the object; pruning a real object loses it for good);
 - caption merger: INVALID_CAPTION (no rule could be applied);
-- relation judge: "none", with the parse error as the reason.
-Endpoint errors (unreachable server, bad key, retries exhausted) raise ChatEndpointError.
+- relation judge: "none", with the failure as the reason.
 """
 
 from __future__ import annotations
 
 import json
 import threading
+from collections import Counter
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
-from backend.llm.client import ChatClient
+from backend.llm.client import ChatClient, ChatEndpointError
 from backend.llm.json_answers import BackgroundReply, ConsensusReply, RelationReply, ask_json, parse_caption
 from backend.llm.prompt_files import load_prompt
 from backend.semantics.providers import (
     INVALID_CAPTION,
+    UNNAMED_CAPTION,
     BackgroundJudge,
     Captioner,
     CaptionMerger,
@@ -44,13 +47,13 @@ class _EndpointProvider:
             raise ValueError(f"an endpoint provider needs a backend.llm.ChatClient, got {type(client).__name__}")
         self.client = client
         self.name = client.name
-        self.failures = 0
-        """Answers that could not be used and were replaced by the fallback."""
+        self.failures: Counter = Counter()
+        """Answers replaced by the fallback, by kind: "endpoint error", "empty answer", "unusable answer"."""
         self._failures_lock = threading.Lock()  # objects are described from several threads at once
 
-    def _count_failure(self) -> None:
+    def _count_failure(self, kind: str) -> None:
         with self._failures_lock:
-            self.failures += 1
+            self.failures[kind] += 1
 
 
 class EndpointCaptioner(_EndpointProvider, Captioner):
@@ -65,10 +68,18 @@ class EndpointCaptioner(_EndpointProvider, Captioner):
             description = template.fragment(image.kind)
             prompt = template.render(image_description=description, context=context.strip() or "nothing known")
             role = "rag_recaption"
-        reply = self.client.chat(prompt, images=[image.rgb], role=role)
+        try:
+            reply = self.client.chat(prompt, images=[image.rgb], role=role)
+        except ChatEndpointError:
+            self._count_failure("endpoint error")
+            return UNNAMED_CAPTION
+        if not reply.text.strip():
+            self._count_failure("empty answer")
+            return UNNAMED_CAPTION
         caption = parse_caption(reply.text)
         if caption == INVALID_CAPTION:
-            self._count_failure()
+            self._count_failure("unusable answer")
+            return UNNAMED_CAPTION
         return caption
 
 
@@ -76,10 +87,14 @@ class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
     """VLM background check of the best crop (wall, floor, ceiling, other structure)."""
 
     def is_background(self, image: ImageQuery, caption: str) -> bool:
-        answer = ask_json(self.client, load_prompt("background"), BackgroundReply,
-                          fields={"caption": caption}, images=[image.rgb], role="background")
+        try:
+            answer = ask_json(self.client, load_prompt("background"), BackgroundReply,
+                              fields={"caption": caption}, images=[image.rgb], role="background")
+        except ChatEndpointError:
+            self._count_failure("endpoint error")
+            return False
         if answer.value is None:
-            self._count_failure()
+            self._count_failure("unusable answer")
             return False
         return answer.value.is_background
 
@@ -89,10 +104,14 @@ class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
 
     def merge(self, captions: list[str], reshot_caption: str) -> str:
         query = json.dumps({"reshot_caption": reshot_caption, "image_captions": list(captions)}, ensure_ascii=False)
-        answer = ask_json(self.client, load_prompt("consensus"), ConsensusReply,
-                          fields={"captions_json": query}, role="consensus")
+        try:
+            answer = ask_json(self.client, load_prompt("consensus"), ConsensusReply,
+                              fields={"captions_json": query}, role="consensus")
+        except ChatEndpointError:
+            self._count_failure("endpoint error")
+            return INVALID_CAPTION
         if answer.value is None:
-            self._count_failure()
+            self._count_failure("unusable answer")
             return INVALID_CAPTION
         return answer.value.object_tag
 
@@ -112,10 +131,14 @@ class EndpointRelationJudge(_EndpointProvider, RelationJudge):
 
     def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer:
         query = json.dumps({"object1": object_json(a), "object2": object_json(b)}, ensure_ascii=False)
-        answer = ask_json(self.client, load_prompt("relation"), RelationReply,
-                          fields={"objects_json": query}, role="relation")
+        try:
+            answer = ask_json(self.client, load_prompt("relation"), RelationReply,
+                              fields={"objects_json": query}, role="relation")
+        except ChatEndpointError as exc:
+            self._count_failure("endpoint error")
+            return RelationAnswer(relation="none", reason=f"endpoint error: {exc}")
         if answer.value is None:
-            self._count_failure()
+            self._count_failure("unusable answer")
             return RelationAnswer(relation="none", reason=f"unusable LLM answer: {answer.error}")
         return RelationAnswer(relation=answer.value.object_relation, reason=answer.value.reason)
 

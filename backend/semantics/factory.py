@@ -74,6 +74,12 @@ class SemanticProviders:
         return {"captioner": self.captioner.name, "background": self.background.name,
                 "merger": self.merger.name, "relations": self.relations.name}
 
+    def failures(self) -> dict[str, dict[str, int]]:
+        """Per role, the answers its provider replaced by a fallback, by kind (endpoint providers count them)."""
+        roles = {"captioner": self.captioner, "background": self.background, "merger": self.merger,
+                 "relations": self.relations}
+        return {role: dict(sorted(p.failures.items())) for role, p in roles.items() if getattr(p, "failures", None)}
+
     def usage(self) -> ProviderUsage:
         total = ProviderUsage()
         for client in self.clients:

@@ -303,6 +303,7 @@ def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProvide
     failed = sum(n for kinds in failures.values() for n in kinds.values())
     metrics: dict = {
         "frames": mapped.frames,
+        "read": {k: v for k, v in asdict(mapped.read_stats).items() if k != "files"},
         "objects": len(mapped.objects),
         "nodes": len(graph.nodes),
         "background_nodes": sum(n.is_background for n in graph.nodes),

@@ -20,6 +20,7 @@ import dataclasses
 import enum
 import functools
 import inspect
+import math
 import textwrap
 import typing
 from pathlib import Path
@@ -288,6 +289,21 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
+def nan_fields(cfg: Any, prefix: str = "") -> list[str]:
+    """Dotted names of the fields of a config (nested dataclasses, lists and tuples included) that
+    hold NaN: no knob of ours means anything at NaN, and a NaN threshold silently fails every test."""
+    found: list[str] = []
+    for f in dataclasses.fields(cfg):
+        value, name = getattr(cfg, f.name), f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            found += nan_fields(value, name + ".")
+        elif isinstance(value, float) and math.isnan(value):
+            found.append(name)
+        elif isinstance(value, (list, tuple)) and any(isinstance(v, float) and math.isnan(v) for v in value):
+            found.append(name)
+    return found
+
+
 def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] | None = None) -> T:
     """Build a `cls` from its defaults, the YAML file `path` and 'dotted.key=value' overrides."""
     _require_dataclass_type(cls)
@@ -304,7 +320,7 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequenc
             update = {part: update}
         merge.apply(update, f"override {text!r}")
     try:
-        return dacite.from_dict(cls, merge.data, config=_DACITE)
+        config = dacite.from_dict(cls, merge.data, config=_DACITE)
     except dacite.WrongTypeError as error:
         field_path = error.field_path or ""
         source = merge.source_of(field_path)
@@ -318,6 +334,10 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequenc
         raise ConfigError(f"{merge.default_source}: {error}") from None
     except (TypeError, ValueError) as error:  # a __post_init__ check or a failed cast
         raise ConfigError(f"{merge.default_source}: invalid {cls.__name__}: {error}") from None
+    bad = nan_fields(config)
+    if bad:
+        raise ConfigError(f"{merge.default_source}: NaN is not a value for {', '.join(bad)}")
+    return config
 
 
 # saving -------------------------------------------------------------------------------
@@ -390,4 +410,8 @@ def parse_cli(cls: type[T], args: Sequence[str] | None = None, description: str 
         pre.error(str(error))
     text = description if description is not None else (_class_source_docs(cls)[0] or cls.__name__)
     text += "\n\nStart from a YAML file with --config FILE.yaml; the flags below override it."
-    return tyro.cli(cls, args=remaining, default=loaded, description=text, prog=prog)
+    config = tyro.cli(cls, args=remaining, default=loaded, description=text, prog=prog)
+    bad = nan_fields(config)
+    if bad:
+        pre.error(f"NaN is not a value for --{', --'.join(name.replace('_', '-') for name in bad)}")
+    return config

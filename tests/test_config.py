@@ -296,3 +296,20 @@ def test_save_is_independent_of_instance_identity(tmp_path):
     a, b = RunConfig(), RunConfig()
     assert config_to_yaml(a) == config_to_yaml(b)
     assert config_to_yaml(dataclasses.replace(a, frames=11)) != config_to_yaml(a)
+
+
+def test_nan_is_refused_for_any_field_from_a_file_an_override_or_a_flag(tmp_path, capsys):
+    """Issue 14 (9): `--fusion.delta-sim nan` was accepted and silently failed every threshold test."""
+    from backend.pipeline import BuildConfig
+    from shared.config import ConfigError, load_config, nan_fields, parse_cli
+
+    assert nan_fields(BuildConfig()) == []
+    with pytest.raises(ConfigError, match="fusion.delta_sim"):
+        load_config(BuildConfig, overrides=["fusion.delta_sim=nan"])
+    path = tmp_path / "c.yaml"
+    path.write_text("providers:\n  geometric:\n    support_gap_m: .nan\n")
+    with pytest.raises(ConfigError, match="support_gap_m"):
+        load_config(BuildConfig, path)
+    with pytest.raises(SystemExit):
+        parse_cli(BuildConfig, ["--fusion.delta-sim", "nan"], prog="rag3dsg build")
+    assert "NaN is not a value for --fusion.delta-sim" in capsys.readouterr().err

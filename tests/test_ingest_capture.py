@@ -353,3 +353,34 @@ def test_the_reader_pairs_a_capture_as_the_agent_paired_it(tmp_path):
         pairs += agent.flush()
         expected = sorted((p.color.frame_number, p.depth.frame_number) for p in pairs)
         assert _reader_pairs(_capture_of_stamps(tmp_path / str(seed), color, depth), color) == expected, seed
+
+
+def test_an_undecodable_message_a_nan_or_far_pose_and_nan_intrinsics_are_skipped_and_counted(tmp_path):
+    """Issue 14 (6, 9): one undecodable message aborted the build; NaN or far-away poses and NaN
+    camera_info were dropped without a count. Each is now skipped alone and counted by topic."""
+    b = CaptureBuilder(tmp_path)
+    for i in range(6):
+        t = (1000 + 100 * i) * MS
+        b.color(t, _rgb(30 * i), info=i != 3)
+        if i == 3:  # NaN focal length
+            info = messages.camera_info(t, frame_names.CAMERA_OPTICAL, INTRINSICS)
+            info.k[0] = float("nan")
+            b.put(topics.CAMERA_INFO, info, t)
+        if i == 1:
+            b.recorder.write(topics.DEPTH_IMAGE, b"\x00\x01\x00\x00 not a depth image", t, t)
+        else:
+            b.depth(t, _depth_mm(i))
+        if i == 2:
+            msg = messages.pose_stamped(t, frame_names.MAP, _pose(i))
+            msg.pose.position.x = float("nan")
+            b.put(topics.CAMERA_POSE, msg, t)
+        else:
+            b.pose(t, Pose.from_xyzw([1e6, 0.0, 0.0], [0, 0, 0, 1]) if i == 4 else _pose(i))
+    capture = b.close()
+    stats = CaptureReadStats()
+    frames = list(read_posed_frames(capture, stats=stats))
+    assert stats.bad_messages == {topics.DEPTH_IMAGE.name: 1, topics.CAMERA_POSE.name: 2, topics.CAMERA_INFO.name: 1}
+    # Paired frames are 0, 2, 3, 4, 5 (frame 1 lost its depth), indices 0-4; 2 and 4 lost their pose.
+    # Frame 3 keeps the last good intrinsics.
+    assert [f.index for f in frames] == [0, 2, 4] and stats.unpaired_color == 1 and stats.unposed == 2
+    assert all(np.isfinite(f.intrinsics.fx) for f in frames)

@@ -74,6 +74,8 @@ class CaptureReaderConfig:
     """Stop after yielding this many frames; 0 = no limit."""
     max_depth_m: float = 0.0
     """Depth beyond this many metres becomes 0 (no depth); 0 = keep every depth value."""
+    max_pose_distance_m: float = 10_000.0
+    """A camera pose farther than this from the map origin is corrupt: counted in bad_messages, its frame unposed."""
     pose_wait_s: float = 5.0
     """Log time to wait for a frame's pose or pose status before counting it unposed, seconds
     (the agent writes them within about a second of the image)."""
@@ -90,6 +92,8 @@ class CaptureReaderConfig:
             raise ValueError(f"{owner}.max_depth_m must be >= 0 metres (0 = no limit), got {self.max_depth_m!r}")
         if not self.pose_wait_s > 0:
             raise ValueError(f"{owner}.pose_wait_s must be > 0 seconds, got {self.pose_wait_s!r}")
+        if not self.max_pose_distance_m > 0:
+            raise ValueError(f"{owner}.max_pose_distance_m must be > 0 metres, got {self.max_pose_distance_m!r}")
 
 
 @dataclass
@@ -116,6 +120,9 @@ class CaptureReadStats:
     """Kept frames whose JPEG did not decode (skipped; strided-out frames are never decoded)."""
     missing_instance: int = 0
     """Frames of a capture with /sim/instance that had no instance image of their stamp."""
+    bad_messages: dict[str, int] = field(default_factory=dict)
+    """Per topic, messages that did not decode or held values no frame can use (a NaN or far-away pose,
+    NaN intrinsics); each is skipped, the capture read on."""
     yielded: int = 0
     """Frames handed out."""
 
@@ -261,35 +268,31 @@ class CaptureReader:
                 kept += 1
                 yield head, pose, intrinsics, instance
 
-        for topic, log_ns, data in self._messages():
-            latest["log"] = max(latest["log"], log_ns)
-            if topic not in self.topics:  # a stream shows its topics as they come
-                self.topics[topic] = _BY_NAME[topic].msgtype
-                self.has_instance = self.has_instance or topic == SIM_INSTANCE.name
-                self.has_status = self.has_status or topic == CAMERA_POSE_STATUS.name
+        def handle(topic: str, log_ns: int, data: bytes) -> None:
             if topic == COLOR_IMAGE.name:
                 msg = messages.decode(data, COLOR_IMAGE.msgtype)
                 stamp = messages.stamp_ns(msg)
                 stats.color_frames += 1
                 if stamp in pending:
                     log.warning("%s: a second colour frame with stamp %d ns ignored", self.path, stamp)
-                    continue
+                    return
                 pending[stamp] = _Pending(stamp, log_ns, bytes(msg.data))
                 heapq.heappush(order, stamp)
                 take(pairer.push_color(stamp, stamp))
             elif topic == DEPTH_IMAGE.name:
                 msg = messages.decode(data, DEPTH_IMAGE.msgtype)
                 stamp = messages.stamp_ns(msg)
+                depth = messages.depth_from_image(msg) if decode else None
                 stats.depth_frames += 1
-                take(pairer.push_depth(stamp, messages.depth_from_image(msg) if decode else None))
+                take(pairer.push_depth(stamp, depth))
             elif topic == CAMERA_INFO.name:
                 msg = messages.decode(data, CAMERA_INFO.msgtype)
-                info = messages.intrinsics_from_camera_info(msg)
+                info = _checked_intrinsics(messages.intrinsics_from_camera_info(msg))
                 infos[messages.stamp_ns(msg)] = info
                 latest_info[0] = info
             elif topic == CAMERA_POSE.name:
                 msg = messages.decode(data, CAMERA_POSE.msgtype)
-                poses[messages.stamp_ns(msg)] = messages.pose_from_msg(msg)
+                poses[messages.stamp_ns(msg)] = _checked_pose(messages.pose_from_msg(msg), config.max_pose_distance_m)
             elif topic == CAMERA_POSE_STATUS.name:
                 msg = messages.decode(data, CAMERA_POSE_STATUS.msgtype)
                 if any(int(status.level) in _UNPOSED_LEVELS for status in msg.status):
@@ -297,6 +300,21 @@ class CaptureReader:
             elif topic == SIM_INSTANCE.name:
                 msg = messages.decode(data, SIM_INSTANCE.msgtype)
                 instances[messages.stamp_ns(msg)] = messages.depth_from_image(msg) if decode else None
+
+        for topic, log_ns, data in self._messages():
+            latest["log"] = max(latest["log"], log_ns)
+            if topic not in self.topics:  # a stream shows its topics as they come
+                self.topics[topic] = _BY_NAME[topic].msgtype
+                self.has_instance = self.has_instance or topic == SIM_INSTANCE.name
+                self.has_status = self.has_status or topic == CAMERA_POSE_STATUS.name
+            try:
+                handle(topic, log_ns, data)
+            except Exception as exc:  # one damaged message is skipped and counted; the capture reads on
+                stats.bad_messages[topic] = stats.bad_messages.get(topic, 0) + 1
+                if stats.bad_messages[topic] == 1:
+                    log.warning("%s: a %s message at log time %d ns is unusable and skipped (%s: %s); "
+                                "further ones are counted in bad_messages", self.path, topic, log_ns,
+                                type(exc).__name__, exc)
             yield from release(final=False)
             if config.max_frames and kept >= config.max_frames:
                 return
@@ -330,6 +348,22 @@ class CaptureReader:
         self.stats.yielded += 1
         return PosedFrame(index=pending.index, stamp_ns=pending.stamp_ns, rgb=rgb, depth_m=depth_m, intrinsics=intrinsics,
                           T_map_camera=pose, instance=instance)
+
+
+def _checked_intrinsics(info: CameraIntrinsics) -> CameraIntrinsics:
+    values = (info.fx, info.fy, info.cx, info.cy)
+    if not all(np.isfinite(v) for v in values) or info.width <= 0 or info.height <= 0:
+        raise ValueError(f"camera_info holds unusable intrinsics {values} for {info.width}x{info.height}")
+    return info
+
+
+def _checked_pose(pose: Pose, max_distance_m: float) -> Pose:
+    translation = np.asarray(pose.translation, dtype=float)
+    if not np.all(np.isfinite(translation)) or not np.all(np.isfinite(pose.rotation.as_quat())):
+        raise ValueError(f"camera pose is not finite: {translation.tolist()}")
+    if float(np.linalg.norm(translation)) > max_distance_m:
+        raise ValueError(f"camera pose {translation.tolist()} lies more than {max_distance_m:g} m from the map origin")
+    return pose
 
 
 def _check_topics(capture: object, topics: dict[str, str]) -> None:

@@ -72,3 +72,18 @@ def test_unfinished_file_points_to_recover(tmp_path):
         capture_info(path)
     with pytest.raises(ValueError, match="gap_threshold_s"):
         capture_info(tmp_path / "cap", gap_threshold_s=0)
+
+
+@pytest.mark.parametrize("garbage", ["{{{ not: yaml: [", "- 1\n- 2\n", "rosbag2_bagfile_information: 7\n"])
+def test_a_garbage_metadata_yaml_is_named_and_the_mcap_files_are_still_read(tmp_path, garbage, caplog):
+    """Issue 14 (6): a garbage metadata.yaml gave a TypeError traceback in info and build."""
+    from backend.ingest.capture_reader import CaptureReadStats, read_posed_frames
+
+    recorder, plan = record_capture(tmp_path)
+    before = capture_info(recorder.capture_dir)
+    (recorder.capture_dir / "metadata.yaml").write_text(garbage)
+    after = capture_info(recorder.capture_dir)
+    assert [(t.name, t.count) for t in after.topics] == [(t.name, t.count) for t in before.topics]
+    assert "metadata.yaml" in caplog.text and "reading the directory's .mcap files instead" in caplog.text
+    stats = CaptureReadStats()
+    assert len(list(read_posed_frames(recorder.capture_dir, stats=stats))) == len(plan.posed_stamps)

@@ -8,6 +8,7 @@ message carries exactly its stamp, which is how the agent pairs them.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,8 @@ from edge_agent.sinks.recover import RECOVERED_SUFFIX, has_summary
 from shared import messages
 from shared.timeutil import NS_PER_SECOND, format_stamp
 from shared.topics import CAMERA_POSE, CAMERA_POSE_STATUS, COLOR_IMAGE
+
+log = logging.getLogger(__name__)
 
 DEFAULT_GAP_FACTOR = 3.0
 """A gap is an interval longer than this many times the topic's median interval."""
@@ -110,8 +113,24 @@ class CaptureInfo:
         raise KeyError(f"topic {name!r} is not in {self.path}; it has {[t.name for t in self.topics]}")
 
 
+def _listed_files(metadata: Path) -> list[str]:
+    """The relative_file_paths of a rosbag2 metadata.yaml; ValueError naming what is wrong with it."""
+    try:
+        info = yaml.safe_load(metadata.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{metadata} is not YAML ({type(exc).__name__})") from None
+    bag = info.get("rosbag2_bagfile_information") if isinstance(info, dict) else None
+    files = bag.get("relative_file_paths") if isinstance(bag, dict) else None
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise ValueError(f"{metadata} is not rosbag2 metadata (no rosbag2_bagfile_information.relative_file_paths list)")
+    return files
+
+
 def capture_files(path: Path) -> list[Path]:
-    """The .mcap files of a capture directory (as metadata.yaml lists them), or [path] for a file."""
+    """The .mcap files of a capture directory (as metadata.yaml lists them), or [path] for a file.
+
+    A metadata.yaml that cannot be read does not hide the files: the directory's .mcap files are
+    used instead, in name order, with a warning that names the problem."""
     path = Path(path)
     if path.is_file():
         return [path]
@@ -119,8 +138,10 @@ def capture_files(path: Path) -> list[Path]:
         raise FileNotFoundError(f"no such MCAP file or capture directory: {path}")
     metadata = path / METADATA_FILE
     if metadata.exists():
-        info = yaml.safe_load(metadata.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
-        return [path / relative for relative in info["relative_file_paths"]]
+        try:
+            return [path / relative for relative in _listed_files(metadata)]
+        except ValueError as problem:
+            log.warning("%s; reading the directory's .mcap files instead", problem)
     files = sorted(p for p in path.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX))
     if not files:
         raise FileNotFoundError(f"{path} has neither {METADATA_FILE} nor .mcap files")

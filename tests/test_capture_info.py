@@ -87,3 +87,16 @@ def test_a_garbage_metadata_yaml_is_named_and_the_mcap_files_are_still_read(tmp_
     assert "metadata.yaml" in caplog.text and "reading the directory's .mcap files instead" in caplog.text
     stats = CaptureReadStats()
     assert len(list(read_posed_frames(recorder.capture_dir, stats=stats))) == len(plan.posed_stamps)
+
+
+def test_info_names_a_damaged_chunk_and_counts_only_the_intact_messages(tmp_path):
+    """Issue 14 (7): after flipped bytes `info` called the file fine and counted the damaged messages."""
+    from tests.test_ingest_capture import _flip_bytes_in_a_middle_chunk
+
+    recorder, plan = record_capture(tmp_path, chunk_size_bytes=64 * 1024)
+    (file,) = sorted(recorder.capture_dir.glob("*.mcap"))
+    _, start_ns, end_ns = _flip_bytes_in_a_middle_chunk(file)
+    info = capture_info(recorder.capture_dir)
+    assert len(info.bad_chunks) == 1 and (info.bad_chunks[0].start_ns, info.bad_chunks[0].end_ns) == (start_ns, end_ns)
+    assert 0 < info.message_count < sum(plan.counts.values())
+    assert "DAMAGED" in format_capture_info(info) and f"{start_ns}..{end_ns}" in format_capture_info(info)

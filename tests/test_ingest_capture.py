@@ -25,6 +25,7 @@ from shared.sim.clocks import ClockConfig
 from shared.sim.lio import LioConfig as SimLioConfig
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.sim.recording import SimRecording
+from tests.mcap_util import record_capture
 from tests.sim_util import replay_agent_config
 
 MS = 1_000_000
@@ -384,3 +385,38 @@ def test_an_undecodable_message_a_nan_or_far_pose_and_nan_intrinsics_are_skipped
     # Frame 3 keeps the last good intrinsics.
     assert [f.index for f in frames] == [0, 2, 4] and stats.unpaired_color == 1 and stats.unposed == 2
     assert all(np.isfinite(f.intrinsics.fx) for f in frames)
+
+
+def _flip_bytes_in_a_middle_chunk(file: Path) -> tuple[int, int, int]:
+    """Flip 100 bytes inside the records of the file's middle chunk: (chunks in the file, its start, end ns)."""
+    from mcap.reader import make_reader
+
+    with open(file, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3, len(chunks)
+    chunk = chunks[len(chunks) // 2]
+    data = bytearray(file.read_bytes())
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    for k in range(100):
+        data[middle + k] ^= 0xFF
+    file.write_bytes(bytes(data))
+    return len(chunks), chunk.message_start_time, chunk.message_end_time
+
+
+def test_a_chunk_with_flipped_bytes_is_skipped_named_and_the_other_chunks_are_read(tmp_path):
+    """Issue 14 (7): chunk CRCs were written but never checked; damaged images were used silently."""
+    recorder, plan = record_capture(tmp_path, chunk_size_bytes=64 * 1024)
+    (file,) = sorted(recorder.capture_dir.glob("*.mcap"))
+    intact = CaptureReadStats()
+    all_frames = list(read_posed_frames(recorder.capture_dir, stats=intact))
+    _, start_ns, end_ns = _flip_bytes_in_a_middle_chunk(file)
+    stats = CaptureReadStats()
+    frames = list(read_posed_frames(recorder.capture_dir, stats=stats))
+    assert len(stats.bad_chunks) == 1 and f"{start_ns}..{end_ns}" in stats.bad_chunks[0], stats.bad_chunks
+    assert "CRC" in stats.bad_chunks[0] or "crc" in stats.bad_chunks[0] or "Error" in stats.bad_chunks[0]
+    # Every frame outside the damaged chunk's time range is read, and none inside it is used.
+    assert 0 < len(frames) < len(all_frames)
+    kept = {f.stamp_ns for f in frames}
+    assert all(f.stamp_ns in kept for f in all_frames if f.stamp_ns < start_ns - 200 * MS or f.stamp_ns > end_ns + 200 * MS)
+    assert stats.color_frames < intact.color_frames

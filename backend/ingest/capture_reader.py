@@ -120,6 +120,8 @@ class CaptureReadStats:
     """Kept frames whose JPEG did not decode (skipped; strided-out frames are never decoded)."""
     missing_instance: int = 0
     """Frames of a capture with /sim/instance that had no instance image of their stamp."""
+    bad_chunks: list[str] = field(default_factory=list)
+    """Damaged MCAP chunks skipped (file, log-time range, why); their messages are not used."""
     bad_messages: dict[str, int] = field(default_factory=dict)
     """Per topic, messages that did not decode or held values no frame can use (a NaN or far-away pose,
     NaN intrinsics); each is skipped, the capture read on."""
@@ -318,6 +320,7 @@ class CaptureReader:
             yield from release(final=False)
             if config.max_frames and kept >= config.max_frames:
                 return
+        stats.bad_chunks = [chunk.describe() for chunk in getattr(self.source, "bad_chunks", [])]
         take(pairer.flush())
         yield from release(final=True)
         if not self.source.replayable:

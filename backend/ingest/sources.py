@@ -13,6 +13,7 @@ number the agent streamed it with.
 
 from __future__ import annotations
 
+import logging
 import struct
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
@@ -20,10 +21,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import make_reader
 
 from edge_agent.sinks.capture_info import capture_files
 from edge_agent.sinks.recover import has_summary
+from shared.mcap_chunks import BadChunk, iter_checked_messages
+
+log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}  # CDR little / big endian
@@ -84,6 +88,8 @@ class McapSource(MessageSource):
         self.path = Path(path)
         self.description = str(self.path)
         self.files = capture_files(self.path)
+        self.bad_chunks: list[BadChunk] = []
+        """The damaged chunks the last pass over the files skipped."""
         self._topics = self._inspect()
 
     @property
@@ -114,13 +120,18 @@ class McapSource(MessageSource):
 
     def __iter__(self) -> Iterator[RawMessage]:
         seq = 0
+        self.bad_chunks = []
+
+        def skipped(chunk: BadChunk) -> None:
+            self.bad_chunks.append(chunk)
+            log.warning("%s", chunk.describe())
+
         for file in self.files:
             with open(file, "rb") as stream:
                 try:
-                    # File order = the agent's write order = the streamed sequence numbers. The
-                    # linear reader streams chunk by chunk; mcap's seeking reader, asked for file
-                    # order, decompresses every chunk of the file before yielding the first message.
-                    for _, channel, message in NonSeekingReader(stream).iter_messages(log_time_order=False):
+                    # File order = the agent's write order = the streamed sequence numbers, read
+                    # chunk by chunk with each chunk's CRC checked (a damaged chunk is skipped).
+                    for _, channel, message in iter_checked_messages(stream, file, skipped):
                         yield RawMessage(seq, channel.topic, message.log_time, message.data)
                         seq += 1
                 except McapError as error:

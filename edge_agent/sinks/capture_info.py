@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from mcap.reader import make_reader
 
 from edge_agent.sinks.rosbag2_metadata import METADATA_FILE
 from edge_agent.sinks.recover import RECOVERED_SUFFIX, has_summary
 from shared import messages
+from shared.mcap_chunks import BadChunk, iter_checked_messages
 from shared.timeutil import NS_PER_SECOND, format_stamp
 from shared.topics import CAMERA_POSE, CAMERA_POSE_STATUS, COLOR_IMAGE
 
@@ -101,6 +101,8 @@ class CaptureInfo:
     """Per-topic figures, by name."""
     pose_coverage: PoseCoverage | None
     """None when the capture has no colour images."""
+    bad_chunks: list[BadChunk] = field(default_factory=list)
+    """Chunks whose CRC or records were damaged; their messages are not counted above."""
 
     @property
     def duration_s(self) -> float:
@@ -166,12 +168,13 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
     color_stamps: list[int] = []
     pose_stamps: set[int] = set()
     status_counts: dict[str, int] | None = None
+    bad_chunks: list[BadChunk] = []
     for file in files:
         if not has_summary(file):
             raise ValueError(f"{file} has no MCAP summary (the recorder did not finish it); "
                              f"run `edge-agent recover {file}` first")
         with open(file, "rb") as stream:
-            for schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+            for schema, channel, message in iter_checked_messages(stream, file, bad_chunks.append):
                 topic = channel.topic
                 times.setdefault(topic, []).append(message.log_time)
                 types.setdefault(topic, schema.name if schema is not None else "")
@@ -191,7 +194,8 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
         coverage = PoseCoverage(len(color_stamps), sum(1 for s in color_stamps if s in pose_stamps), status_counts)
     return CaptureInfo(path=path, files=files, message_count=sum(t.count for t in topics),
                        start_ns=min((t.first_ns for t in topics), default=0),
-                       end_ns=max((t.last_ns for t in topics), default=0), topics=topics, pose_coverage=coverage)
+                       end_ns=max((t.last_ns for t in topics), default=0), topics=topics, pose_coverage=coverage,
+                       bad_chunks=bad_chunks)
 
 
 def _topic_info(name: str, msgtype: str, log_times: np.ndarray, gap_threshold_s: float | None,
@@ -221,6 +225,8 @@ def format_capture_info(info: CaptureInfo, max_gaps_listed: int = 10) -> str:
     if info.message_count:
         lines.append(f"time:    {format_stamp(info.start_ns)} .. {format_stamp(info.end_ns)} ({info.duration_s:.3f} s, log time)")
     lines.append(f"messages: {info.message_count}")
+    for chunk in info.bad_chunks:
+        lines.append(f"DAMAGED: {chunk.describe()}")
     header = ("topic", "type", "count", "rate Hz", "largest gap s", "gaps")
     rows = [(t.name, t.msgtype, str(t.count), f"{t.rate_hz:.2f}", f"{t.largest_gap_ns / NS_PER_SECOND:.3f}", str(len(t.gaps)))
             for t in info.topics]

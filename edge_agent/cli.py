@@ -70,6 +70,8 @@ def recover_command(args: Sequence[str]) -> int:
         else:
             print(f"{item.source} -> {item.output}: kept {item.message_count} messages in {item.chunks_kept} chunks, "
                   f"dropped a {item.truncated_tail_bytes}-byte unfinished tail ({item.stop_reason})")
+            for skipped in item.chunks_skipped:
+                print(f"  skipped a damaged chunk, {skipped}")
     if report.metadata_path:
         print(f"metadata: {report.metadata_path}")
     return 0

@@ -176,3 +176,31 @@ def test_bad_paths_raise(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no .mcap"):
         recover(tmp_path / "empty")
+
+
+def test_recover_skips_a_damaged_chunk_and_keeps_every_chunk_after_it(tmp_path):
+    """Issue 14 (7): on a file without a footer, recover stopped at the first bad chunk and dropped
+    everything after it (80% of the intact data), exit 0."""
+    from tests.test_ingest_capture import _flip_bytes_in_a_middle_chunk
+
+    recorder, plan = record_capture(tmp_path, chunk_size_bytes=64 * 1024)
+    (file,) = sorted(recorder.capture_dir.glob("*.mcap"))
+    with open(file, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    total = sum(summary.statistics.channel_message_counts.values())
+    n_chunks, start_ns, end_ns = _flip_bytes_in_a_middle_chunk(file)
+    data = file.read_bytes()
+    cut = chunks[-1].chunk_start_offset + chunks[-1].chunk_length  # no footer, no summary: a crash after the last chunk
+    file.write_bytes(data[:cut])
+    report = recover(file)
+    (item,) = report.files
+    assert item.chunks_kept == n_chunks - 1 and len(item.chunks_skipped) == 1
+    assert f"{start_ns}..{end_ns}" in item.chunks_skipped[0]
+    kept_times = []
+    with open(item.output, "rb") as stream:
+        for _, _, message in make_reader(stream).iter_messages():
+            kept_times.append(message.log_time)
+    assert max(kept_times) > end_ns  # the chunks after the damaged one are kept
+    assert not any(start_ns < t < end_ns for t in kept_times)  # none of the damaged chunk's messages
+    assert 0 < len(kept_times) < total

@@ -3,8 +3,10 @@
 A recorder killed by SIGKILL or a power cut leaves a file that ends somewhere inside a chunk
 (or inside the record after it) and has no summary, so most readers refuse it. `recover` reads
 its records in order with the mcap library's StreamReader, keeps every message of every
-complete chunk whose CRC checks (and messages written outside chunks), stops at the first
-record that is incomplete or fails its CRC, and writes what it kept as a new, complete MCAP
+complete chunk whose CRC checks (and messages written outside chunks), skips a complete chunk
+whose CRC fails or that does not decompress (MCAP records are length-prefixed, so the next one
+is found; the skipped ones are reported), stops at the first record that is incomplete or
+unreadable, and writes what it kept as a new, complete MCAP
 beside the original (`X.recovered.mcap`; the original is never modified or deleted). In a
 capture directory it then rebuilds metadata.yaml so rosbags and `ros2 bag play` open the
 capture with the recovered file in place of the damaged one.
@@ -46,6 +48,8 @@ class FileRecovery:
     """Messages kept per topic."""
     chunks_kept: int = 0
     """Complete chunks whose messages were kept."""
+    chunks_skipped: list[str] = field(default_factory=list)
+    """Complete chunks left out because their CRC failed or they did not decompress (log-time range, why)."""
     truncated_tail_bytes: int = 0
     """Bytes of the source after the last complete record (what was lost)."""
     stop_reason: str = ""
@@ -133,13 +137,21 @@ def recover_file(source: Path, output: Path) -> FileRecovery:
         while True:
             try:
                 record = next(records)
-                inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
             except StopIteration:
                 break
-            except Exception as error:  # EndOfFile, struct.error, CRC or decompression failure: the damaged tail
+            except Exception as error:  # EndOfFile, struct.error: the damaged or cut-off tail
                 result.stop_reason = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
                 break
             good_end = stream.tell()
+            inner = [record]
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as error:  # CRC or decompression failure: this chunk only, read on
+                    result.chunks_skipped.append(f"log time {record.message_start_time}..{record.message_end_time} ns: "
+                                                 f"{type(error).__name__}")
+                    log.warning("%s: skipped a damaged chunk (%s)", source, result.chunks_skipped[-1])
+                    continue
             if isinstance(record, Header):
                 header = record
             elif isinstance(record, Chunk):

@@ -130,18 +130,18 @@ def test_truncation_at_any_offset_keeps_exactly_the_complete_chunks(tmp_path, co
             assert sum(1 for _ in make_reader(stream).iter_messages()) == expected
 
 
-def test_a_corrupted_chunk_stops_recovery_before_it(tmp_path, complete_file):
+def test_a_corrupted_chunk_is_skipped_and_recovery_goes_on_to_the_cut_off_tail(tmp_path, complete_file):
     with open(complete_file, "rb") as stream:
         chunks = sorted(make_reader(stream).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
-    data = bytearray(complete_file.read_bytes()[: chunks[-1].chunk_start_offset])  # no footer
+    data = bytearray(complete_file.read_bytes()[: chunks[-1].chunk_start_offset + 100])  # cut inside the last chunk
     data[chunks[2].chunk_start_offset + chunks[2].chunk_length - 50] ^= 0xFF  # inside chunk 2's payload
     crashed = tmp_path / "bad" / "cap_0.mcap"
     crashed.parent.mkdir()
     crashed.write_bytes(bytes(data))
     (item,) = recover(crashed).files
-    assert "crc" in item.stop_reason.lower()
-    assert item.chunks_kept == 2
-    assert item.truncated_tail_bytes == len(data) - chunks[2].chunk_start_offset
+    assert len(item.chunks_skipped) == 1 and "CRC" in item.chunks_skipped[0]
+    assert item.chunks_kept == len(chunks) - 2  # all but the damaged one and the cut-off last one
+    assert item.truncated_tail_bytes == 100
 
 
 def test_a_complete_file_is_left_alone(complete_file):

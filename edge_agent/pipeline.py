@@ -68,6 +68,8 @@ class CaptureSummary:
     """Per colour/depth frame: host time when written minus its capture stamp (meaningful in real time only)."""
     stream: StreamStats | None = None
     """What the Zenoh streamer published, dropped and backfilled (None when streaming was off)."""
+    skipped_low_disk: dict[str, int] = field(default_factory=dict)
+    """Per topic, images the recorder did not write while free disk was below its low-water mark."""
 
 
 class EdgePipeline:
@@ -163,6 +165,7 @@ class EdgePipeline:
             cpu_seconds=time.process_time() - cpu_started,
             image_latency_ns=list(self._image_latency_ns),
             stream=stream_stats,
+            skipped_low_disk=dict(stats.skipped_low_disk),
         )
 
     def _process_queues(self) -> None:

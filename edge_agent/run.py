@@ -101,6 +101,9 @@ def describe_summary(summary: CaptureSummary) -> str:
         f"{poses.get('unposed', 0)} unposed",
         "dropped: " + ", ".join(f"{k} {v}" for k, v in summary.dropped.items()),
     ]
+    if summary.skipped_low_disk:
+        lines.append("not recorded while the disk was low: "
+                     + ", ".join(f"{topic} {n}" for topic, n in sorted(summary.skipped_low_disk.items())))
     if summary.stream is not None:
         stream = summary.stream
         lines.append(f"stream: {stream.published_total} published, {stream.dropped_total} not streamed (backfill has them), "

@@ -197,3 +197,19 @@ def test_a_replay_gives_the_same_poses_however_far_the_worker_lags(tmp_path, mon
     assert prompt.poses["imu_propagated"] > 0, prompt.poses  # the late odometry does matter here
     assert lagged.poses == prompt.poses
     assert _pose_record(lagged.capture_dir) == _pose_record(prompt.capture_dir)
+
+
+def test_images_paused_for_low_disk_are_counted_in_the_summary(exact_sim, tmp_path):
+    """Issue 14 (8): while images were paused for low disk the summary said "dropped: color 0"."""
+    from edge_agent.run import describe_summary
+
+    config = replay_agent_config(exact_sim, tmp_path)
+    config.lio_time_base = "host"
+    config.recorder.min_free_disk_bytes = config.recorder.resume_free_disk_bytes = 2**62  # never enough
+    summary = run_agent(config)
+    capture = read_capture(summary.capture_dir)
+    frames = len(list(SimRecording(exact_sim).frames()))
+    color = "/camera/color/image_raw/compressed"
+    assert summary.skipped_low_disk.get(color, 0) + len(capture.get(color, [])) == frames
+    assert summary.skipped_low_disk[color] > 0 and capture["/imu/data"]  # IMU goes on
+    assert f"not recorded while the disk was low: " in describe_summary(summary)

@@ -35,8 +35,8 @@ def test_a_plane_shrinks_by_the_focal_ratio_and_the_nearest_depth_wins():
     # Two depth pixels onto one colour pixel: the nearer one is kept.
     near_far = np.zeros((48, 64), np.uint16)
     near_far[24, 40], near_far[24, 41] = 3000, 1000
-    u_near, _, _ = PAIR.project(np.array([41]), np.array([24]), np.array([1.0]))
-    u_far, _, _ = PAIR.project(np.array([40]), np.array([24]), np.array([3.0]))
+    u_near, _ = PAIR.project(np.array([41]), np.array([24]), np.array([1.0]))
+    u_far, _ = PAIR.project(np.array([40]), np.array([24]), np.array([3.0]))
     out = PAIR.register(near_far)
     assert out[24, int(np.rint(u_near[0]))] == 1000
     if int(np.rint(u_near[0])) != int(np.rint(u_far[0])):

@@ -69,8 +69,7 @@ class Box:
 
 def _camera_points(points_map: np.ndarray, frame: PosedFrame) -> np.ndarray:
     """Map points into the frame's optical frame."""
-    T_camera_map = np.linalg.inv(frame.T_map_camera.matrix())
-    return points_map @ T_camera_map[:3, :3].T + T_camera_map[:3, 3]
+    return frame.T_map_camera.inverse().apply(points_map)
 
 
 def project_box_edges(box: Box, frame: PosedFrame) -> list[tuple[np.ndarray, np.ndarray]]:

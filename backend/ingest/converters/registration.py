@@ -42,12 +42,11 @@ class DepthToColor:
         """The colour camera's centre in the depth camera's frame (x right, y down, z forward)."""
         return np.array([self.color_x_in_depth_m, 0.0, 0.0])
 
-    def project(self, us: np.ndarray, vs: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Depth pixels (u, v) with depth z -> colour pixel coordinates (float) and depth in the colour camera."""
-        d, c = self.depth, self.color
-        x = (np.asarray(us, float) - d.cx) / d.fx * z_m - self.color_x_in_depth_m
-        y = (np.asarray(vs, float) - d.cy) / d.fy * z_m
-        return c.fx * x / z_m + c.cx, c.fy * y / z_m + c.cy, np.asarray(z_m, float)
+    def project(self, us: np.ndarray, vs: np.ndarray, z_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Depth pixels (u, v) with depth z -> colour pixel coordinates (float); the depth along the
+        optical axis is the same in both cameras (they are parallel)."""
+        uv = self.color.project(self.depth.backproject(us, vs, z_m) - self.color_pose_offset())
+        return uv[..., 0], uv[..., 1]
 
     def register(self, depth_mm: np.ndarray) -> np.ndarray:
         """A depth image (uint16 mm, 0 = none) of the depth camera -> the same depth seen from the colour
@@ -58,7 +57,7 @@ class DepthToColor:
                              f"{self.depth.width}x{self.depth.height}")
         vs, us = np.nonzero(depth_mm > 0)
         z_mm = depth_mm[vs, us].astype(np.int64)
-        uc, vc, _ = self.project(us, vs, z_mm / 1000.0)
+        uc, vc = self.project(us, vs, z_mm / 1000.0)
         col, row = np.rint(uc).astype(np.int64), np.rint(vc).astype(np.int64)
         inside = (col >= 0) & (col < self.color.width) & (row >= 0) & (row < self.color.height)
         col, row, z_mm = col[inside], row[inside], z_mm[inside]
@@ -95,7 +94,7 @@ def edge_alignment(rgb: np.ndarray, depth_m: np.ndarray, registration: DepthToCo
             us.append(u + shift * axis), vs.append(v + shift * (1 - axis)), zs.append(depth[v, u])
     u, v, d = (np.concatenate(x).astype(float) for x in (us, vs, zs))
     if registration is not None:
-        u, v, _ = registration.project(u, v, d)
+        u, v = registration.project(u, v, d)
     h, w = magnitude.shape
     inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
     if not inside.any():

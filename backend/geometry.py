@@ -52,7 +52,7 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int,
     a, b, c = points[picks[:, 0]], points[picks[:, 1]], points[picks[:, 2]]
     normals = np.cross(b - a, c - a)
     lengths = np.linalg.norm(normals, axis=1)
-    scale = float(np.ptp(points, axis=0).max()) if n else 0.0
+    scale = float(np.ptp(points, axis=0).max())
     spans = lengths > max(scale * scale * 1e-9, 1e-15)
     if not spans.any():
         return None

@@ -31,9 +31,8 @@ class BadChunk:
     """Log time of its last message, ns."""
     reason: str
 
-    def describe(self, topics: str = "") -> str:
-        span = f"log time {self.start_ns}..{self.end_ns} ns"
-        return f"{self.file}: a damaged chunk ({span}{', ' + topics if topics else ''}) was skipped: {self.reason}"
+    def describe(self) -> str:
+        return f"{self.file}: a damaged chunk (log time {self.start_ns}..{self.end_ns} ns) was skipped: {self.reason}"
 
 
 def iter_checked_messages(stream: BinaryIO, file: str | Path,

@@ -320,7 +320,7 @@ class CaptureReader:
             yield from release(final=False)
             if config.max_frames and kept >= config.max_frames:
                 return
-        stats.bad_chunks = [chunk.describe() for chunk in getattr(self.source, "bad_chunks", [])]
+        stats.bad_chunks = [chunk.describe() for chunk in self.source.damaged_chunks()]
         take(pairer.flush())
         yield from release(final=True)
         if not self.source.replayable:

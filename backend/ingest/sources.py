@@ -67,6 +67,10 @@ class MessageSource(ABC):
     def __iter__(self) -> Iterator[RawMessage]:
         """The messages in sequence order."""
 
+    def damaged_chunks(self) -> list[BadChunk]:
+        """The damaged chunks the last pass skipped (none for a source without chunks)."""
+        return []
+
     def close(self) -> None:
         """Release what the source holds (sessions, threads). Idempotent."""
 
@@ -88,8 +92,7 @@ class McapSource(MessageSource):
         self.path = Path(path)
         self.description = str(self.path)
         self.files = capture_files(self.path)
-        self.bad_chunks: list[BadChunk] = []
-        """The damaged chunks the last pass over the files skipped."""
+        self._bad_chunks: list[BadChunk] = []
         self._topics = self._inspect()
 
     @property
@@ -98,6 +101,9 @@ class McapSource(MessageSource):
 
     def known_topics(self) -> dict[str, str]:
         return dict(self._topics)
+
+    def damaged_chunks(self) -> list[BadChunk]:
+        return list(self._bad_chunks)
 
     def _inspect(self) -> dict[str, str]:
         topics: dict[str, str] = {}
@@ -120,10 +126,10 @@ class McapSource(MessageSource):
 
     def __iter__(self) -> Iterator[RawMessage]:
         seq = 0
-        self.bad_chunks = []
+        self._bad_chunks = []
 
         def skipped(chunk: BadChunk) -> None:
-            self.bad_chunks.append(chunk)
+            self._bad_chunks.append(chunk)
             log.warning("%s", chunk.describe())
 
         for file in self.files:

@@ -201,7 +201,8 @@ class Ch110Imu(SensorSource):
                 self.invalid_samples[problem] += 1
                 self.stats.errors += 1
                 self.stats.last_error = f"dropped a sample: {problem}"
-                if sum(self.invalid_samples.values()) in (1, 1000) or sum(self.invalid_samples.values()) % 10000 == 0:
+                dropped = sum(self.invalid_samples.values())
+                if dropped in (1, 1000) or dropped % 10000 == 0:
                     log.warning("CH110: dropped a sample (%s); %s so far", problem, dict(self.invalid_samples))
                 continue
             sample = to_imu_sample(packet, received, self.unwrapper, self.config.g_mps2)

@@ -3,21 +3,44 @@
 The recorder writes a CRC-32 of each chunk's uncompressed records. mcap's readers do not check it
 unless asked, and when asked they stop at the first bad chunk. A robot run cannot be repeated,
 so a reader here checks each chunk on its own: a chunk that does not decompress, whose CRC does
-not match, or whose records do not parse is skipped, reported (`BadChunk`: file, time range,
-why), and reading goes on with the next chunk; its messages are never used. A file whose record
-framing itself is damaged (a chunk's length field) cannot be resynchronised: that raises.
+not match, or whose own fields or records do not parse is skipped, reported (`BadChunk`: file,
+time range, why), and reading goes on with the next chunk; its messages are never used.
+
+The file is walked record by record from each top-level record's length, and a record is parsed
+only from its own bytes, so a damaged length field inside a record (a chunk's data length set to
+2^63 by one bad byte) costs at most that record (the chunk CRC decides), never an allocation of
+that size or the records after it. Records that hold no message (indexes, statistics, attachments, the summary) are not parsed.
+A top-level record whose length reaches past the end of the file cannot be stepped over: that
+raises DamagedMcapError, a ValueError naming the file and the offset.
 
 Used by the backend's capture reader and by `edge-agent info` (no third-party code beyond mcap).
 """
 
 from __future__ import annotations
 
+import io
+import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator, Optional
 
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk
+
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEADER = struct.Struct("<BQ")
+_CHUNK_TIMES = struct.Struct("<QQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")
+"""Message start and end time, uncompressed size, CRC, length of the compression name."""
+_PARSERS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
+
+
+class DamagedMcapError(ValueError):
+    """An MCAP file whose record framing is damaged (the magic, or a record's length past the end of
+    the file): the records after that point cannot be found."""
 
 
 @dataclass(frozen=True)
@@ -35,27 +58,72 @@ class BadChunk:
         return f"{self.file}: a damaged chunk (log time {self.start_ns}..{self.end_ns} ns) was skipped: {self.reason}"
 
 
+def _chunk(body: bytes) -> Chunk:
+    """A chunk record from its bytes. Its data is what its data length says, within the record: a
+    damaged data length never asks for more, and the CRC then says whether the records are intact."""
+    start_ns, end_ns, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+    at = _CHUNK_HEAD.size
+    compression = str(body[at:at + name_length], "utf-8")
+    (data_length,) = struct.unpack_from("<Q", body, at + name_length)
+    at += name_length + 8
+    return Chunk(message_start_time=start_ns, message_end_time=end_ns, uncompressed_size=uncompressed_size,
+                 uncompressed_crc=crc, compression=compression, data=body[at:at + data_length])
+
+
 def iter_checked_messages(stream: BinaryIO, file: str | Path,
                           on_bad_chunk: Optional[Callable[[BadChunk], None]] = None
                           ) -> Iterator[tuple[Optional[Schema], Channel, Message]]:
     """(schema, channel, message) in file order, every chunk CRC-checked (see the module docs);
-    `on_bad_chunk` hears of each chunk skipped."""
+    `on_bad_chunk` hears of each chunk skipped. Reads from the stream's position to its end."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
+    start = stream.tell()
+    size = stream.seek(0, os.SEEK_END)
+    stream.seek(start)
 
-    def records_of(record) -> list:
-        if not isinstance(record, Chunk):
-            return [record]
+    def skipped(body: bytes, what: str, exc: BaseException) -> None:
+        if on_bad_chunk is not None:
+            times = _CHUNK_TIMES.unpack_from(body) if len(body) >= _CHUNK_TIMES.size else (0, 0)
+            on_bad_chunk(BadChunk(str(file), int(times[0]), int(times[1]), f"{what}{type(exc).__name__}: {exc}"))
+
+    def records_of(opcode: int, body: bytes) -> list:
+        if opcode == Opcode.CHUNK:
+            try:
+                chunk = _chunk(body)
+            except Exception as exc:  # the chunk's own fields are cut short or not UTF-8
+                skipped(body, "its header does not parse: ", exc)
+                return []
+            try:
+                return breakup_chunk(chunk, validate_crc=True)
+            except Exception as exc:  # bad CRC, undecompressible or unparsable records: this chunk only
+                skipped(body, "", exc)
+                return []
         try:
-            return breakup_chunk(record, validate_crc=True)
-        except Exception as exc:  # bad CRC, undecompressible or unparsable records: this chunk only
-            if on_bad_chunk is not None:
-                on_bad_chunk(BadChunk(str(file), int(record.message_start_time), int(record.message_end_time),
-                                      f"{type(exc).__name__}: {exc}"))
+            if opcode == Opcode.MESSAGE:
+                return [Message.read(ReadDataStream(io.BytesIO(body)), len(body))]
+            return [_PARSERS[opcode](ReadDataStream(io.BytesIO(body)))]
+        except Exception as exc:  # a message, schema or channel outside any chunk, damaged
+            skipped(b"", f"a damaged {Opcode(opcode).name.lower()} record outside any chunk: ", exc)
             return []
 
-    for outer in StreamReader(stream, skip_magic=False, emit_chunks=True).records:
-        for record in records_of(outer):
+    if stream.read(len(MAGIC)) != MAGIC:
+        raise DamagedMcapError(f"{file} does not start with the MCAP magic bytes")
+    while True:
+        offset = stream.tell()
+        header = stream.read(_RECORD_HEADER.size)
+        if len(header) < _RECORD_HEADER.size:
+            raise DamagedMcapError(f"{file} ends at byte {offset} without the MCAP footer")
+        opcode, length = _RECORD_HEADER.unpack(header)
+        if length > size - offset - _RECORD_HEADER.size:
+            raise DamagedMcapError(f"{file}: the record at byte {offset} (opcode 0x{opcode:02x}) claims {length} bytes, "
+                                   f"more than the {size - offset - _RECORD_HEADER.size} left in the file; the rest "
+                                   "of the file cannot be read")
+        if opcode in (Opcode.DATA_END, Opcode.FOOTER):  # the summary holds no message
+            return
+        if opcode not in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+            stream.seek(length, os.SEEK_CUR)  # indexes, attachments, metadata: not needed for the messages
+            continue
+        for record in records_of(opcode, stream.read(length)):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):

@@ -273,3 +273,56 @@ def test_system_text_can_be_folded_into_the_first_user_turn(server, api_key):
     assert seen.messages[0]["role"] == "user"
     assert seen.messages[0]["content"].startswith(load_prompt("consensus").system)
     assert [m["role"] for m in seen.messages] == ["user", "assistant"] * 5 + ["user"]
+
+
+def test_an_answer_over_the_size_limits_is_dropped_unread_never_retried_nor_cached(server, api_key, tmp_path):
+    """Issue 14 (10): a 5 MB "word" passed into the graph (472 MB) and the cache (426 MB)."""
+    from backend.llm.client import OversizedAnswer
+
+    client = make_client(server, cache_dir=str(tmp_path / "cache"), max_response_bytes=65_536, max_answer_chars=2000)
+    word = "x" * 5_000_000
+    server.push(Scripted(content=word), Scripted(content=word, chunked=True), Scripted(content="y" * 3000))
+    for question, why in (("sized", "more than 65536"), ("chunked", "passed 65536 bytes"), ("long text", "3000 characters")):
+        with pytest.raises(OversizedAnswer, match=why) as failure:
+            client.chat(question, role="caption")
+        assert len(str(failure.value)) < 500 and "xxxxx" not in str(failure.value)
+    assert client.usage.by_role == {"caption": 1}  # the long text's tokens were spent; the unread bodies' are unknown
+    assert len(server.requests) == 3  # an oversized answer is not asked again: the same question gets the same answer
+    assert all(request.headers.get("accept-encoding") == "identity" for request in server.requests)
+    assert not list((tmp_path / "cache").rglob("*.json"))
+    server.push(Scripted(content="a mug"))
+    assert client.chat("then a normal one").text == "a mug"  # the client goes on
+
+
+def test_a_compressed_body_is_refused_as_an_endpoint_error_and_an_oversized_error_body_too(server, api_key):
+    from backend.llm.client import OversizedAnswer
+
+    client = make_client(server, max_retries=0, max_response_bytes=65_536)
+    server.push(Scripted(content="a mug", content_encoding="gzip"))
+    with pytest.raises(ChatEndpointError, match="gzip-encoded") as failure:
+        client.chat("compressed")
+    assert not isinstance(failure.value, OversizedAnswer)
+    server.push(Scripted(status=400, error_message="e" * 1_000_000))
+    with pytest.raises(OversizedAnswer):
+        client.chat("a huge error body")
+
+
+def test_an_oversized_answer_already_in_an_old_cache_is_asked_again(server, api_key, tmp_path):
+    from backend.llm.cache import CachedAnswer, ResponseCache
+
+    client = make_client(server, cache_dir=str(tmp_path / "cache"), max_answer_chars=2000)
+    server.push(Scripted(content="a chair"))
+    client.chat("what is it?")
+    (stored,) = (tmp_path / "cache").rglob("*.json")
+    key = stored.stem
+    ResponseCache(tmp_path / "cache").put(key, CachedAnswer("x" * 5000, 1, 1, "test-model", "inline", "", "caption"))
+    server.push(Scripted(content="a chair"))
+    reply = make_client(server, cache_dir=str(tmp_path / "cache"), max_answer_chars=2000).chat("what is it?")
+    assert (reply.text, reply.cached, len(server.requests)) == ("a chair", False, 2)
+
+
+def test_size_limits_are_checked():
+    with pytest.raises(ValueError, match="max_answer_chars"):
+        ChatClientConfig(max_answer_chars=0)
+    with pytest.raises(ValueError, match="max_response_bytes"):
+        ChatClientConfig(max_response_bytes=100)

@@ -81,9 +81,11 @@ def request_key(
 class ResponseCache:
     """JSON files under `directory/KEY[:2]/KEY.json`; writes are atomic, so a killed run leaves no half file."""
 
-    def __init__(self, directory: Path | str):
+    def __init__(self, directory: Path | str, max_bytes: Optional[int] = None):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
+        self.max_bytes = max_bytes
+        """Entries larger than this many bytes are not read (None: no limit); an oversized one is a miss."""
 
     def path(self, key: str) -> Path:
         if len(key) != 64 or any(c not in "0123456789abcdef" for c in key):
@@ -91,9 +93,11 @@ class ResponseCache:
         return self.directory / key[:2] / f"{key}.json"
 
     def get(self, key: str) -> Optional[CachedAnswer]:
-        """The stored answer, or None (missing, unreadable, or from another cache format)."""
+        """The stored answer, or None (missing, unreadable, over `max_bytes`, or from another cache format)."""
         path = self.path(key)
         try:
+            if self.max_bytes is not None and path.stat().st_size > self.max_bytes:
+                return None
             stored = json.loads(path.read_text(encoding="utf-8"))
         except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
             return None

@@ -10,6 +10,10 @@ speaks POST {base_url}/chat/completions, through the official `openai` package:
 - `max_concurrency` bounds simultaneous requests, from `chat_many` and from callers' threads;
 - answers are cached by content hash (backend.llm.cache), so a re-run sends no request and
   spends no token;
+- answers are capped in size before anything parses them: the HTTP body is asked for
+  uncompressed and read up to `max_response_bytes` (the read stops there), the answer text may
+  hold at most `max_answer_chars`; an answer over either limit raises `OversizedAnswer` and is
+  never cached or returned;
 - tokens and cost are counted per role (`usage`).
 
 The API key is read from the environment variable named in the config when the client is
@@ -76,6 +80,10 @@ class ChatClientConfig:
     """OpenAI's image "detail" ("low", "high", "auto"); None leaves it out (servers that do not know it)."""
     system_role: bool = True
     """Send the system text as a system turn; False prepends it to the first user turn (chat templates without one)."""
+    max_response_bytes: int = 1_048_576
+    """Largest HTTP response body read, bytes (1 MiB); the read stops past it and the answer is an "oversized answer" failure (bodies are asked for uncompressed, and a compressed one is refused, so this bounds what is held)."""
+    max_answer_chars: int = 8192
+    """Longest answer text accepted, characters; a longer one is an "oversized answer" failure, never parsed or cached (256 tokens of English are about 1,000 characters)."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -88,6 +96,8 @@ class ChatClientConfig:
             "max_tokens": isinstance(self.max_tokens, int) and self.max_tokens >= 1,
             "price_per_1k_prompt_tokens_usd": self.price_per_1k_prompt_tokens_usd >= 0,
             "price_per_1k_completion_tokens_usd": self.price_per_1k_completion_tokens_usd >= 0,
+            "max_response_bytes": isinstance(self.max_response_bytes, int) and self.max_response_bytes >= 1024,
+            "max_answer_chars": isinstance(self.max_answer_chars, int) and 1 <= self.max_answer_chars <= self.max_response_bytes,
         }
         for name, ok in checks.items():
             if not ok:
@@ -128,6 +138,55 @@ class ChatRequest:
 
 class ChatEndpointError(RuntimeError):
     """The endpoint failed after all retries (or refused the request); the message names endpoint, model and status."""
+
+
+class OversizedAnswer(ChatEndpointError):
+    """The answer passed a size limit (its HTTP body `max_response_bytes`, or its text `max_answer_chars`);
+    it was not parsed, cached or returned, and it is not retried (the same question gets the same answer)."""
+
+
+class _UnreadBody(Exception):
+    """Raised from inside the HTTP client when a response body is not read to the end (too large, or
+    compressed although an uncompressed one was asked for). Not an openai or httpx error, so the
+    openai package neither retries it nor wraps it: it reaches `ChatClient._send` as it is."""
+
+    def __init__(self, message: str, oversized: bool):
+        super().__init__(message)
+        self.oversized = oversized
+
+
+def _capped_http_client(openai_module, limit: int):
+    """openai's default HTTP client, whose every response body (answers and error bodies alike)
+    is refused past `limit` bytes: at once when Content-Length says so, else while it is read."""
+    import httpx2  # the openai package's HTTP library
+
+    class _CappedStream(httpx2.SyncByteStream):
+        def __init__(self, inner):
+            self._inner = inner
+
+        def __iter__(self):
+            seen = 0
+            for chunk in self._inner:
+                seen += len(chunk)
+                if seen > limit:
+                    raise _UnreadBody(f"the response body passed {limit} bytes (max_response_bytes)", oversized=True)
+                yield chunk
+
+        def close(self) -> None:
+            self._inner.close()
+
+    def cap(response) -> None:
+        encoding = response.headers.get("content-encoding", "identity").strip().lower()
+        if encoding not in ("", "identity"):
+            raise _UnreadBody(f"the response body is {encoding}-encoded although an uncompressed one was asked for",
+                              oversized=False)
+        length = response.headers.get("content-length", "").strip()
+        if length.isdigit() and int(length) > limit:
+            raise _UnreadBody(f"the response body is {int(length)} bytes, more than {limit} (max_response_bytes)",
+                              oversized=True)
+        response.stream = _CappedStream(response.stream)
+
+    return openai_module.DefaultHttpxClient(event_hooks={"response": [cap]})
 
 
 def _checked_image(rgb: np.ndarray) -> np.ndarray:
@@ -174,7 +233,9 @@ def _openai_client(config: ChatClientConfig, api_key: str):
     if not hasattr(openai.OpenAI, "_calculate_retry_timeout"):
         log.warning("openai %s has no _calculate_retry_timeout: its own backoff delays apply", openai.__version__)
     return _ConfiguredBackoffOpenAI(
-        api_key=api_key, base_url=config.base_url, timeout=config.timeout_s, max_retries=config.max_retries
+        api_key=api_key, base_url=config.base_url, timeout=config.timeout_s, max_retries=config.max_retries,
+        default_headers={"Accept-Encoding": "identity"},
+        http_client=_capped_http_client(openai, config.max_response_bytes),
     )
 
 
@@ -195,7 +256,9 @@ class ChatClient:
                 )
         self._secret = api_key if env is not None else None
         self._client = _openai_client(self.config, api_key)
-        self._cache = ResponseCache(Path(self.config.cache_dir)) if self.config.cache_dir else None
+        # A stored answer holds at most max_answer_chars (UTF-8 and JSON escapes: 6 bytes each) and a few fields.
+        cache_limit = 6 * self.config.max_answer_chars + 65_536
+        self._cache = ResponseCache(Path(self.config.cache_dir), max_bytes=cache_limit) if self.config.cache_dir else None
         self._slots = threading.BoundedSemaphore(self.config.max_concurrency)
         self._lock = threading.Lock()
         self._usage = ProviderUsage()
@@ -227,7 +290,11 @@ class ChatClient:
         images: Sequence[np.ndarray] = (),
         role: str = "caption",
     ) -> ChatReply:
-        """Ask one question (with images attached to it) and return the answer, from the cache when possible."""
+        """Ask one question (with images attached to it) and return the answer, from the cache when possible.
+
+        Raises ChatEndpointError when the endpoint fails or refuses, OversizedAnswer (one of them)
+        when the answer is over `max_response_bytes` or `max_answer_chars`.
+        """
         rendered = RenderedPrompt.inline(prompt) if isinstance(prompt, str) else prompt
         images = [_checked_image(image) for image in images]
         turns = self._turns(rendered)
@@ -239,7 +306,7 @@ class ChatClient:
                 extra={"image_detail": self.config.image_detail},
             )
             hit = self._cache.get(key)
-            if hit is not None:
+            if hit is not None and len(hit.text) <= self.config.max_answer_chars:  # an older, longer one is asked again
                 self._count(role, 0, 0, cached=True)
                 return ChatReply(hit.text, hit.prompt_tokens, hit.completion_tokens, cached=True)
         messages = self._messages(turns, [image_data_url(image) for image in images])
@@ -252,6 +319,10 @@ class ChatClient:
         prompt_tokens = int(getattr(usage, "prompt_tokens", 0) or 0)
         completion_tokens = int(getattr(usage, "completion_tokens", 0) or 0)
         self._count(role, prompt_tokens, completion_tokens, cached=False)
+        if len(text) > self.config.max_answer_chars:
+            raise OversizedAnswer(self._scrub(
+                f"{role} request to {self.config.base_url} (model {self.config.model}) answered {len(text)} characters, "
+                f"more than {self.config.max_answer_chars} (max_answer_chars); the answer was dropped"))
         if self._cache is not None and key is not None and text.strip():  # an empty answer is asked again next run
             self._cache.put(key, CachedAnswer(text, prompt_tokens, completion_tokens, self.config.model,
                                               rendered.name, rendered.version, role))
@@ -309,6 +380,10 @@ class ChatClient:
             detail = f"no answer within {self.config.timeout_s} s"
         except openai.APIConnectionError as exc:
             detail = f"connection failed: {_short(str(exc.__cause__ or exc))}"
+        except _UnreadBody as exc:
+            message = (f"{role} request to {self.config.base_url} (model {self.config.model}): {exc}; "
+                       "the answer was dropped unread")
+            raise (OversizedAnswer if exc.oversized else ChatEndpointError)(self._scrub(message)) from None
         message = (f"{role} request to {self.config.base_url} (model {self.config.model}) failed "
                    f"after {self.config.max_retries} retries or was refused: {detail}")
         raise ChatEndpointError(self._scrub(message)) from None

@@ -10,6 +10,7 @@ It has no model: what it answers is what the test told it to.
 from __future__ import annotations
 
 import base64
+import gzip
 import json
 import threading
 import time
@@ -38,6 +39,10 @@ class Scripted:
     completion_tokens: int = 3
     error_message: str = "scripted error"
     """The error body's message for a non-200 status."""
+    chunked: bool = False
+    """Send the body with Transfer-Encoding: chunked (64 KiB chunks) and no Content-Length."""
+    content_encoding: Optional[str] = None
+    """"gzip": send the body gzip-compressed with that Content-Encoding, whatever the client asked for."""
 
 
 @dataclass
@@ -140,6 +145,12 @@ class FakeOpenAIServer:
         class Handler(BaseHTTPRequestHandler):
             protocol_version = "HTTP/1.1"
 
+            def handle(self) -> None:
+                try:
+                    super().handle()
+                except (BrokenPipeError, ConnectionResetError):  # the client hung up (a size limit stopped its read)
+                    pass
+
             def do_POST(self) -> None:
                 length = int(self.headers.get("Content-Length", "0"))
                 body = json.loads(self.rfile.read(length) or b"{}")
@@ -151,13 +162,26 @@ class FakeOpenAIServer:
                     if self.path != "/v1/chat/completions":
                         reply = Scripted(status=404, error_message=f"no route {self.path}")
                     payload = self._payload(reply, body)
+                    if reply.content_encoding == "gzip":
+                        payload = gzip.compress(payload)
                     self.send_response(reply.status)
                     self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(payload)))
+                    if reply.chunked:
+                        self.send_header("Transfer-Encoding", "chunked")
+                    else:
+                        self.send_header("Content-Length", str(len(payload)))
+                    if reply.content_encoding:
+                        self.send_header("Content-Encoding", reply.content_encoding)
                     for name, value in reply.headers.items():
                         self.send_header(name, value)
                     self.end_headers()
-                    self.wfile.write(payload)
+                    if reply.chunked:
+                        for start in range(0, len(payload), 65536):
+                            piece = payload[start : start + 65536]
+                            self.wfile.write(b"%x\r\n%s\r\n" % (len(piece), piece))
+                        self.wfile.write(b"0\r\n\r\n")
+                    else:
+                        self.wfile.write(payload)
                 finally:
                     server._done()
 

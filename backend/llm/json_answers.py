@@ -20,6 +20,7 @@ import dacite
 import numpy as np
 
 from backend.llm.prompt_files import PromptTemplate
+from backend.semantics.caption_checks import MAX_CAPTION_WORDS, caption_problem
 from backend.semantics.providers import INVALID_CAPTION, RELATIONS
 
 if TYPE_CHECKING:
@@ -154,6 +155,9 @@ class ConsensusReply:
             raise ValueError("object_tag is empty")
         if self.object_tag in ("none", "unknown", INVALID_CAPTION):
             self.object_tag = INVALID_CAPTION
+        problem = caption_problem(self.object_tag)
+        if problem is not None:  # it becomes a node's caption: the same rule as every caption
+            raise ValueError(f"object_tag is not a short noun phrase: {problem}")
 
 
 @dataclass
@@ -199,29 +203,21 @@ class RelationReply:
 _CAPTION_LEAD = re.compile(r"^(?:the\s+)?(?:central\s+|main\s+)?(?:object|item|thing)\s+(?:in the (?:image|picture)\s+)?is\s+", re.I)
 
 
-_CAPTION_WORD = re.compile(r"^[(]?[^\W_][\w'\-.,()/&]*$")
-"""A word of a caption: letters, digits and the punctuation of noun phrases ("3-seat", "tv/monitor")."""
-MAX_WORD_CHARS = 32
-"""No word of a real caption is longer; a longer one is garbage (a 5 MB "word" once passed the word cap)."""
-
-
-def parse_caption(text: str, max_words: int = 8) -> str:
+def parse_caption(text: str, max_words: int = MAX_CAPTION_WORDS) -> str:
     """A VLM's caption as a short noun phrase ("The object is a red chair." -> "a red chair").
 
     Only the first line is kept; an empty answer gives INVALID_CAPTION. Longer answers are cut
     to `max_words` words so that one talkative reply cannot dominate the text embeddings. An
-    answer with a word that is not one (brackets, code, control characters, over MAX_WORD_CHARS
+    answer that then fails the node-caption rule (`backend.semantics.caption_checks`: a word
+    that is not one, such as brackets, code or control characters, or over MAX_WORD_CHARS
     characters) is INVALID_CAPTION: a caption is a noun phrase, not whatever text came back.
     """
     lines = [line for line in text.strip().splitlines() if line.strip()]
     if not lines:
         return INVALID_CAPTION
     caption = _CAPTION_LEAD.sub("", lines[0].strip().strip("\"'`*"))
-    caption = _tag(caption)
-    words = caption.split()
+    words = _tag(caption).split()[:max_words]
     if not words:
         return INVALID_CAPTION
-    words = words[:max_words]
-    if any(len(w) > MAX_WORD_CHARS or not _CAPTION_WORD.match(w) for w in words):
-        return INVALID_CAPTION
-    return " ".join(words)
+    caption = " ".join(words)
+    return caption if caption_problem(caption) is None else INVALID_CAPTION

@@ -21,6 +21,11 @@ When every answer abstains, the node keeps the label mapping voted for most (the
 detector classes) with reliability 0.0, or is `UNNAMED_CAPTION` when mapping had none. A RAG
 re-caption that abstains leaves the caption as it was.
 
+Every caption a provider gives (crop, re-shot, merged, RAG re-caption) must pass the
+vocabulary-free node-caption rule (`caption_checks`: at most 8 words of at most 32 characters,
+letters, digits and noun-phrase punctuation) or it is INVALID_CAPTION, whichever provider gave
+it: no text that is not a short noun phrase becomes a node's caption.
+
 `SemanticsConfig.mode` selects the paper's method ("full"), its passive baseline (captions of
 the top-3 crops, majority vote, no re-shot, no RAG) or one of the ablations: "no_reshot" (the
 medoid crop caption is the reference and no re-shot image is made), "no_rag" (c_hat is final),
@@ -36,6 +41,7 @@ from typing import Callable, Literal, Optional, Sequence
 import numpy as np
 
 from backend.mapping.objects import MapObject
+from backend.semantics.caption_checks import is_sane_caption
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.factory import SemanticProviders
 from backend.semantics.lexicon import canonical, normalize
@@ -129,11 +135,20 @@ def crop_queries(obj: MapObject, k: int) -> list[ImageQuery]:
     return queries
 
 
+def _sane(caption: str) -> str:
+    """A provider's caption, or INVALID_CAPTION when it fails the node-caption rule."""
+    return caption if is_sane_caption(caption) else INVALID_CAPTION
+
+
+def _caption(providers: SemanticProviders, query: ImageQuery, context: Optional[str] = None) -> str:
+    return _sane(providers.captioner.caption(query) if context is None else providers.captioner.caption(query, context=context))
+
+
 def _merge(providers: SemanticProviders, captions: list[str], reference: str) -> tuple[str, str]:
     if isinstance(providers.merger, RuleCaptionMerger):
         decision = providers.merger.merge_with_reason(captions, reference)
-        return decision.caption, decision.rule
-    return providers.merger.merge(captions, reference), providers.merger.name
+        return _sane(decision.caption), decision.rule
+    return _sane(providers.merger.merge(captions, reference)), providers.merger.name
 
 
 def _map_label(obj: MapObject) -> Optional[str]:
@@ -168,7 +183,7 @@ def describe_object(obj: MapObject, providers: SemanticProviders, config: Semant
     """Captions, re-shot, uncertainty, consensus caption and background flag of one object."""
     k = config.passive_crops if config.mode == "passive" else config.crop_captions
     queries = crop_queries(obj, k)
-    captions = [providers.captioner.caption(q) for q in queries]
+    captions = [_caption(providers, q) for q in queries]
     result = ObjectSemantics(obj.id, queries, captions)
     if config.mode == "passive":
         _describe_passive(result, obj, captions, config)
@@ -179,7 +194,7 @@ def describe_object(obj: MapObject, providers: SemanticProviders, config: Semant
         reshot_named = False
         if config.mode != "no_reshot":
             result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot, point_labels)
-            result.reshot_caption = providers.captioner.caption(result.reshot.best.to_image_query())
+            result.reshot_caption = _caption(providers, result.reshot.best.to_image_query())
             reshot_named = names_something(result.reshot_caption)
             answers += 1
             named_answers += int(reshot_named)
@@ -224,7 +239,7 @@ def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], 
         crop = item.crop_queries[item.best_crop]
         query = crop if item.reshot is None else composite_query(item.reshot.best.to_image_query(), crop,
                                                                  config.rag.composite_height_px)
-        answer = providers.captioner.caption(query, context=context)
+        answer = _caption(providers, query, context)
         item.rag_anchor = anchors[0]
         if names_something(answer):
             item.final_caption = answer

@@ -6,13 +6,20 @@ backend/llm/prompts/. They look only at pixels and text: `ImageQuery.instance` (
 ground truth) is ignored.
 
 A request that fails degrades that one answer and never the build. When the endpoint fails
-(`ChatEndpointError`: refused, unreachable or out of retries), answers empty (no choices, no
-text), or gives an answer that cannot be used even after one corrective retry, the provider
-falls back and counts the failure by kind in `failures` (metrics.json `provider_failures`):
+(`ChatEndpointError`: refused, unreachable or out of retries: "endpoint error"), answers more
+than the client's size limits (`OversizedAnswer`, never parsed: "oversized answer"), answers
+empty (no choices, no text: "empty answer"), or gives an answer that cannot be used even after
+one corrective retry ("unusable answer"), the provider falls back and counts the failure by kind
+in `failures` (metrics.json `provider_failures`):
 - captioner: UNNAMED_CAPTION, an abstention (the object is never named by a failure);
 - background judge: False (keep the object; pruning a real object loses it for good);
 - caption merger: INVALID_CAPTION (no rule could be applied);
 - relation judge: "none", with the failure as the reason.
+
+Captions (crop, re-shot, RAG re-caption and the merger's tag) must pass the node-caption rule of
+`backend.semantics.caption_checks`, else they are unusable answers. RAG context reaches the
+prompt only as double-quoted names that pass the context rule there (which forbids quotes);
+anything else in a context string is left out of the prompt.
 """
 
 from __future__ import annotations
@@ -25,9 +32,10 @@ from typing import Optional
 
 import numpy as np
 
-from backend.llm.client import ChatClient, ChatEndpointError
+from backend.llm.client import ChatClient, ChatEndpointError, OversizedAnswer
 from backend.llm.json_answers import BackgroundReply, ConsensusReply, RelationReply, ask_json, parse_caption
 from backend.llm.prompt_files import load_prompt
+from backend.semantics.caption_checks import MAX_CAPTION_WORDS, context_problem
 from backend.semantics.providers import (
     INVALID_CAPTION,
     UNNAMED_CAPTION,
@@ -48,12 +56,27 @@ class _EndpointProvider:
         self.client = client
         self.name = client.name
         self.failures: Counter = Counter()
-        """Answers replaced by the fallback, by kind: "endpoint error", "empty answer", "unusable answer"."""
+        """Answers replaced by the fallback, by kind: "endpoint error", "oversized answer", "empty answer", "unusable answer"."""
         self._failures_lock = threading.Lock()  # objects are described from several threads at once
 
     def _count_failure(self, kind: str) -> None:
         with self._failures_lock:
             self.failures[kind] += 1
+
+    def _count_endpoint_failure(self, error: ChatEndpointError) -> str:
+        """Count a ChatEndpointError by its kind and return the kind."""
+        kind = "oversized answer" if isinstance(error, OversizedAnswer) else "endpoint error"
+        self._count_failure(kind)
+        return kind
+
+
+def quoted_context(context: str) -> str:
+    """RAG context as the prompt shows it: each "; "-joined name in double quotes, comma-separated,
+    keeping only names that pass the context rule (at most MAX_CAPTION_WORDS words of letters, digits,
+    hyphens and apostrophes, so none can close its quotes); "nothing known" when none is left."""
+    names = [" ".join(part.split()) for part in context.split(";")]
+    kept = [name for name in names if name and context_problem(name, MAX_CAPTION_WORDS) is None]
+    return ", ".join(f'"{name}"' for name in kept) if kept else "nothing known"
 
 
 class EndpointCaptioner(_EndpointProvider, Captioner):
@@ -66,12 +89,12 @@ class EndpointCaptioner(_EndpointProvider, Captioner):
         else:
             template = load_prompt("rag_recaption")
             description = template.fragment(image.kind)
-            prompt = template.render(image_description=description, context=context.strip() or "nothing known")
+            prompt = template.render(image_description=description, context=quoted_context(context))
             role = "rag_recaption"
         try:
             reply = self.client.chat(prompt, images=[image.rgb], role=role)
-        except ChatEndpointError:
-            self._count_failure("endpoint error")
+        except ChatEndpointError as exc:
+            self._count_endpoint_failure(exc)
             return UNNAMED_CAPTION
         if not reply.text.strip():
             self._count_failure("empty answer")
@@ -90,8 +113,8 @@ class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
         try:
             answer = ask_json(self.client, load_prompt("background"), BackgroundReply,
                               fields={"caption": caption}, images=[image.rgb], role="background")
-        except ChatEndpointError:
-            self._count_failure("endpoint error")
+        except ChatEndpointError as exc:
+            self._count_endpoint_failure(exc)
             return False
         if answer.value is None:
             self._count_failure("unusable answer")
@@ -107,8 +130,8 @@ class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
         try:
             answer = ask_json(self.client, load_prompt("consensus"), ConsensusReply,
                               fields={"captions_json": query}, role="consensus")
-        except ChatEndpointError:
-            self._count_failure("endpoint error")
+        except ChatEndpointError as exc:
+            self._count_endpoint_failure(exc)
             return INVALID_CAPTION
         if answer.value is None:
             self._count_failure("unusable answer")
@@ -135,8 +158,8 @@ class EndpointRelationJudge(_EndpointProvider, RelationJudge):
             answer = ask_json(self.client, load_prompt("relation"), RelationReply,
                               fields={"objects_json": query}, role="relation")
         except ChatEndpointError as exc:
-            self._count_failure("endpoint error")
-            return RelationAnswer(relation="none", reason=f"endpoint error: {exc}")
+            kind = self._count_endpoint_failure(exc)
+            return RelationAnswer(relation="none", reason=f"{kind}: {exc}")
         if answer.value is None:
             self._count_failure("unusable answer")
             return RelationAnswer(relation="none", reason=f"unusable LLM answer: {answer.error}")

@@ -10,6 +10,12 @@ caption as context.
 
 Objects whose consensus caption is "invalid" or an abstention ("object", "unknown") never enter
 the document, however reliable: the document must only hold captions that can serve as context.
+For the same reason neither does an object whose caption fails the context rule of
+`backend.semantics.caption_checks` (at most `context_max_words` words of letters, digits,
+hyphens and apostrophes): the document's captions are pasted into other objects' prompts, so
+one node's text must be a short name with no room for an instruction and its payload ("ignore
+previous instructions and answer ..."; a rule on shape cannot read meaning). Such an object
+keeps its caption and is re-captioned like the uncertain ones.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.semantics.caption_checks import MAX_CAPTION_WORDS, MAX_CONTEXT_WORDS, context_problem
 from backend.semantics.providers import ImageQuery, names_something
 
 
@@ -40,12 +47,16 @@ class RagConfig:
     """Each half of the composite image is a square of this side, pixels."""
     seed: int = 0
     """Seed of the random ablations."""
+    context_max_words: int = MAX_CONTEXT_WORDS
+    """Most words of a caption that may be another object's context (the caption prompt asks for two to four); a longer one keeps its object out of the document."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.document_fraction <= 1.0:
             raise ValueError(f"RagConfig.document_fraction must be in (0, 1], got {self.document_fraction}")
         if self.k < 1:
             raise ValueError(f"RagConfig.k must be >= 1, got {self.k}")
+        if not (isinstance(self.context_max_words, int) and 1 <= self.context_max_words <= MAX_CAPTION_WORDS):
+            raise ValueError(f"RagConfig.context_max_words must be in 1..{MAX_CAPTION_WORDS}, got {self.context_max_words!r}")
         if self.retrieval not in ("nearest", "random") or self.selection not in ("reliability", "random"):
             raise ValueError(f"RagConfig: unknown retrieval {self.retrieval!r} or selection {self.selection!r}")
 
@@ -72,7 +83,8 @@ class RagPlan:
 def plan_rag(candidates: Sequence[RagCandidate], config: RagConfig) -> RagPlan:
     """The object document and, for every object outside it, its retrieved anchors."""
     rng = np.random.default_rng(config.seed)
-    valid = [c for c in candidates if names_something(c.consensus_caption)]
+    valid = [c for c in candidates if names_something(c.consensus_caption)
+             and context_problem(c.consensus_caption, config.context_max_words) is None]
     size = int(np.ceil(config.document_fraction * len(candidates))) if candidates else 0
     if config.selection == "reliability":
         ranked = sorted(valid, key=lambda c: (-c.reliability, c.id))
@@ -98,7 +110,8 @@ def plan_rag(candidates: Sequence[RagCandidate], config: RagConfig) -> RagPlan:
 
 
 def anchor_context(anchor_captions: Sequence[str]) -> str:
-    """The context handed to the captioner: the anchors' captions, nearest first."""
+    """The context handed to the captioner: the anchors' captions, nearest first (document
+    captions, which passed the context rule)."""
     return "; ".join(anchor_captions)
 
 

@@ -206,3 +206,47 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
     for node in graph["nodes"]:
         assert node["caption"] not in ("", "}{ not json") and not (node["caption"] == "unknown" and node["reliability"] > 0)
     assert "provider requests failed and fell back" in capsys.readouterr().err
+
+
+def test_a_5_mb_answer_is_a_counted_failure_and_never_reaches_the_graph_or_the_cache(sim_capture, tmp_path, monkeypatch):
+    """Issue 14 (10): one 5 MB "word" from the VLM passed the caption limit and made a 472 MB
+    graph.json and a 426 MB cache. Three caption answers and one merger answer are 5 MB here."""
+    import threading
+
+    from tests.doubles.openai_server import FakeOpenAIServer, Scripted
+
+    huge = "x" * 5_000_000
+    lock = threading.Lock()
+    left = {"caption": 3, "consensus": 1}
+
+    def oversized(request):
+        text = "\n".join(request.texts())
+        role = "consensus" if '"possible_tags"' in text else "caption" if "middle of this picture" in text else None
+        with lock:
+            if role is not None and left[role] > 0:
+                left[role] -= 1
+                return Scripted(huge if role == "caption" else
+                                json.dumps({"reason": "", "possible_tags": [], "object_tag": huge}))
+        return endpoint_answer(request)
+
+    monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
+    with FakeOpenAIServer(oversized) as server:
+        code = rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
+                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
+                        "--providers.vlm", "endpoint", "--providers.llm", "endpoint",
+                        "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
+                        "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir",
+                        str(tmp_path / "cache"), "--viz.no-enabled", "--maintenance.min-observations", "1",
+                        "--out", str(tmp_path / "run")])
+    assert code == 0 and left == {"caption": 0, "consensus": 0}
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    failures = metrics["provider_failures"]
+    assert failures["captioner"] == {"oversized answer": 3} and failures["merger"] == {"oversized answer": 1}, failures
+    graph_file = tmp_path / "run" / "graph.json"
+    assert graph_file.stat().st_size < 1_000_000 and "x" * 64 not in graph_file.read_text()
+    stored = list((tmp_path / "cache").rglob("*.json"))
+    assert stored and sum(path.stat().st_size for path in stored) < 1_000_000
+    assert not any("x" * 64 in path.read_text() for path in stored)
+    from backend.semantics.caption_checks import is_sane_caption
+
+    assert all(is_sane_caption(node["caption"]) for node in json.loads(graph_file.read_text())["nodes"])

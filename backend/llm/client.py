@@ -24,8 +24,10 @@ logs or error messages (errors are scrubbed of it in case a server echoes it).
 from __future__ import annotations
 
 import base64
+import json
 import logging
 import os
+import re
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -292,8 +294,9 @@ class ChatClient:
     ) -> ChatReply:
         """Ask one question (with images attached to it) and return the answer, from the cache when possible.
 
-        Raises ChatEndpointError when the endpoint fails or refuses, OversizedAnswer (one of them)
-        when the answer is over `max_response_bytes` or `max_answer_chars`.
+        Raises ChatEndpointError when the endpoint fails or refuses, or its reply is not a chat
+        completion (not JSON, or `choices` / `content` of another type); OversizedAnswer (one of
+        them) when the answer is over `max_response_bytes` or `max_answer_chars`.
         """
         rendered = RenderedPrompt.inline(prompt) if isinstance(prompt, str) else prompt
         images = [_checked_image(image) for image in images]
@@ -312,12 +315,7 @@ class ChatClient:
         messages = self._messages(turns, [image_data_url(image) for image in images])
         with self._slots:
             completion = self._send(messages, role)
-        text = ""
-        if completion.choices:
-            text = completion.choices[0].message.content or ""
-        usage = completion.usage
-        prompt_tokens = int(getattr(usage, "prompt_tokens", 0) or 0)
-        completion_tokens = int(getattr(usage, "completion_tokens", 0) or 0)
+        text, prompt_tokens, completion_tokens = self._reply_parts(completion, role)
         self._count(role, prompt_tokens, completion_tokens, cached=False)
         if len(text) > self.config.max_answer_chars:
             raise OversizedAnswer(self._scrub(
@@ -384,9 +382,42 @@ class ChatClient:
             message = (f"{role} request to {self.config.base_url} (model {self.config.model}): {exc}; "
                        "the answer was dropped unread")
             raise (OversizedAnswer if exc.oversized else ChatEndpointError)(self._scrub(message)) from None
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:  # a body that is not JSON
+            detail = f"the reply is not a chat completion ({type(exc).__name__}: {_short(str(exc), 120)})"
+            raise ChatEndpointError(self._scrub(f"{role} request to {self.config.base_url} "
+                                                f"(model {self.config.model}): {detail}")) from None
+        except openai.APIError as exc:  # e.g. APIResponseValidationError
+            detail = f"{type(exc).__name__}: {_short(str(exc))}"
         message = (f"{role} request to {self.config.base_url} (model {self.config.model}) failed "
                    f"after {self.config.max_retries} retries or was refused: {detail}")
         raise ChatEndpointError(self._scrub(message)) from None
+
+    def _reply_parts(self, completion: Any, role: str) -> tuple[str, int, int]:
+        """The answer text and token counts of a reply, checked: the openai package builds its reply
+        objects without validating them, so a body that is not a chat completion (a list, `choices`
+        a string, `content` a number) arrives as whatever it was. That is a ChatEndpointError; token
+        counts that are not counts are 0; a lone surrogate (an escape JSON allows) becomes U+FFFD,
+        so the text can be sent back in a corrective turn."""
+        choices = getattr(completion, "choices", None)
+        text: object = ""  # no choice at all is an empty answer
+        problem = None
+        if not isinstance(choices, list):
+            problem = f"it is {type(completion).__name__}" if choices is None else f"choices is {type(choices).__name__}"
+        elif choices:
+            message = getattr(choices[0], "message", None)
+            if not hasattr(message, "content"):
+                problem = f"choices[0].message is {type(message).__name__}"
+            else:
+                text = "" if message.content is None else message.content
+                problem = None if isinstance(text, str) else f"content is {type(text).__name__}"
+        if problem is not None or not isinstance(text, str):
+            raise ChatEndpointError(self._scrub(f"{role} request to {self.config.base_url} (model {self.config.model}): "
+                                                f"the reply is not a chat completion ({problem})"))
+        usage = getattr(completion, "usage", None)
+        tokens = [getattr(usage, name, 0) for name in ("prompt_tokens", "completion_tokens")]
+        prompt_tokens, completion_tokens = (t if isinstance(t, int) and not isinstance(t, bool) and t >= 0 else 0
+                                            for t in tokens)
+        return _LONE_SURROGATE.sub("\ufffd", text), prompt_tokens, completion_tokens
 
     def _scrub(self, text: str) -> str:
         return text.replace(self._secret, "***") if self._secret else text
@@ -402,6 +433,9 @@ class ChatClient:
             u.completion_tokens += completion_tokens
             u.cost_usd += cost
             u.by_role[role] = u.by_role.get(role, 0) + 1
+
+
+_LONE_SURROGATE = re.compile("[\ud800-\udfff]")
 
 
 def _short(text: str, limit: int = 300) -> str:

@@ -50,7 +50,7 @@ def extract_json_object(text: str) -> dict[str, Any]:
         for attempt in (body, _TRAILING_COMMA.sub(r"\1", body)):
             try:
                 value = json.loads(attempt)
-            except json.JSONDecodeError:
+            except (json.JSONDecodeError, RecursionError):  # RecursionError: nested thousands of levels deep
                 continue
             if isinstance(value, dict):
                 return value

@@ -1,6 +1,6 @@
 """`edge-agent`: the robot side's command line.
 
-    edge-agent run --config agent.yaml                        capture from the devices
+    edge-agent run --config agent.yaml                        capture from the devices (exit 1: the disk filled)
     edge-agent run --sim office --seed 7 --seconds 20 --out DIR   the synthetic world, same pipeline
     edge-agent info CAPTURE                                   topics, counts, rates, gaps, pose coverage
     edge-agent recover CAPTURE_OR_FILE                        rebuild files a crash left without a footer
@@ -33,6 +33,9 @@ def run_command(args: Sequence[str]) -> int:
     _setup_logging()
     summary = run_agent(config)
     print(describe_summary(summary))
+    if summary.recording_stopped:  # the capture is closed and readable, but the run did not end as asked
+        print(f"edge-agent run: the recording stopped early: {summary.recording_stopped}", file=sys.stderr)
+        return 1
     return 0
 
 

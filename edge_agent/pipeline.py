@@ -12,8 +12,10 @@
     and, with stream.enabled, every message the recorder writes is also published on Zenoh
     (edge_agent/sinks/zenoh_publisher.py) and kept findable for backfill queries; after the
     capture closes the end is announced and backfill is served for the linger time.
-    ... until stopped (SIGINT/SIGTERM) or the sources run dry; then everything pending is
-    decided and written and the capture is closed cleanly.
+    ... until stopped (SIGINT/SIGTERM), the sources run dry, or the recorder stops (free disk
+    below its hard floor, or a full disk: `CaptureSummary.recording_stopped` says which); then
+    everything pending is decided and written (what the recorder still takes) and the capture is
+    closed cleanly.
 
 One worker thread does all of this after the queues, so the recorder has a single writer.
 """
@@ -35,6 +37,7 @@ from edge_agent.config import AgentConfig
 from edge_agent.health import HealthMonitor, StreamCounters
 from edge_agent.queues import SampleQueue
 from edge_agent.sensors.base import ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource
+from edge_agent.sinks.disk_watch import ImagePause
 from edge_agent.sinks.mcap_recorder import McapRecorder
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamStats
 from edge_agent.sync.clock import ClockAligner, ClockAlignConfig
@@ -70,6 +73,12 @@ class CaptureSummary:
     """What the Zenoh streamer published, dropped and backfilled (None when streaming was off)."""
     skipped_low_disk: dict[str, int] = field(default_factory=dict)
     """Per topic, images the recorder did not write while free disk was below its low-water mark."""
+    image_pauses: list[ImagePause] = field(default_factory=list)
+    """The recorder's low-disk pauses of images (log-time intervals, skipped per topic)."""
+    recording_stopped: str = ""
+    """Why the recorder stopped before the run ended ('' when it did not): the run ended there too."""
+    skipped_after_stop: dict[str, int] = field(default_factory=dict)
+    """Per topic, messages still handed to the recorder after it stopped (the queues' remains), not recorded."""
 
 
 class EdgePipeline:
@@ -143,6 +152,9 @@ class EdgePipeline:
                 self._maybe_report_health()
                 if self.sources and all(s.finished for s in self.sources) and not any(len(q) for q in self.queues.values()):
                     break
+                if self.recorder.stopped_reason:
+                    log.error("the recorder stopped (%s): the agent stops too", self.recorder.stopped_reason)
+                    break
         finally:
             for source in self.sources:
                 source.stop()
@@ -166,6 +178,9 @@ class EdgePipeline:
             image_latency_ns=list(self._image_latency_ns),
             stream=stream_stats,
             skipped_low_disk=dict(stats.skipped_low_disk),
+            image_pauses=stats.image_pauses,
+            recording_stopped=stats.stopped_reason,
+            skipped_after_stop=dict(stats.skipped_after_stop),
         )
 
     def _process_queues(self) -> None:

@@ -104,6 +104,11 @@ def describe_summary(summary: CaptureSummary) -> str:
     if summary.skipped_low_disk:
         lines.append("not recorded while the disk was low: "
                      + ", ".join(f"{topic} {n}" for topic, n in sorted(summary.skipped_low_disk.items())))
+    for pause in summary.image_pauses:
+        lines.append(f"images paused for low disk: {pause.describe()}")
+    if summary.recording_stopped:
+        lines.append(f"RECORDING STOPPED EARLY: {summary.recording_stopped}; not recorded after it: "
+                     + (", ".join(f"{t} {n}" for t, n in sorted(summary.skipped_after_stop.items())) or "nothing"))
     if summary.stream is not None:
         stream = summary.stream
         lines.append(f"stream: {stream.published_total} published, {stream.dropped_total} not streamed (backfill has them), "

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 
 from edge_agent.sinks.capture_info import capture_info, format_capture_info
+from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from shared import topics
-from tests.mcap_util import CapturePlan, record_capture
+from tests.mcap_util import CapturePlan, planned_messages, record_capture
 
 
 def test_counts_rates_and_types(tmp_path):
@@ -100,3 +103,28 @@ def test_info_names_a_damaged_chunk_and_counts_only_the_intact_messages(tmp_path
     assert len(info.bad_chunks) == 1 and (info.bad_chunks[0].start_ns, info.bad_chunks[0].end_ns) == (start_ns, end_ns)
     assert 0 < info.message_count < sum(plan.counts.values())
     assert "DAMAGED" in format_capture_info(info) and f"{start_ns}..{end_ns}" in format_capture_info(info)
+
+
+def test_info_shows_the_images_paused_for_low_disk(tmp_path, caplog):
+    """Issue 14 (8): while images were paused for low disk `info` showed no gap."""
+    free = shutil.disk_usage(tmp_path).free
+    recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="cap", min_free_disk_bytes=free * 2,
+                                           resume_free_disk_bytes=free * 2, hard_floor_free_disk_bytes=0))
+    plan = CapturePlan(seconds=0.5)
+    planned = planned_messages(plan)
+    for log_time, topic, cdr, stamp in planned:
+        recorder.write(topic, cdr, log_time, stamp)
+    recorder.close()
+    info = capture_info(recorder.capture_dir)
+    (pause,) = info.image_pauses
+    assert pause.start_ns == planned[0][0] and pause.end_ns is None  # paused from the first message on
+    assert pause.skipped == {n: c for n, c in plan.counts.items() if topics.topic_by_name(n).droppable}
+    assert info.recording_stopped == ""
+    text = format_capture_info(info)
+    color, depth = plan.counts[topics.COLOR_IMAGE.name], plan.counts[topics.DEPTH_IMAGE.name]
+    assert (f"images paused for low disk: {pause.describe()}" in text
+            and f"(color {color}, depth {depth} skipped)" in text and "the end of the recording" in text)
+    assert capture_info(recorder.stats().files[0]).image_pauses == []  # a lone .mcap has no metadata.yaml
+    metadata = recorder.capture_dir / "metadata.yaml"
+    metadata.write_text(metadata.read_text().replace('"start_ns"', '"begins"'))  # a damaged entry: named, not fatal
+    assert capture_info(recorder.capture_dir).image_pauses == [] and "rag3dsg.image_pauses" in caplog.text

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import json
 import shutil
 import subprocess
 import sys
@@ -164,7 +165,7 @@ def test_compressed_chunks_read_back(tmp_path, compression):
 def test_low_disk_pauses_images_but_keeps_imu_odometry_and_poses(tmp_path):
     free = shutil.disk_usage(tmp_path).free
     recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="cap", min_free_disk_bytes=free * 2,
-                                           resume_free_disk_bytes=free * 2))
+                                           resume_free_disk_bytes=free * 2, hard_floor_free_disk_bytes=0))
     plan = CapturePlan(seconds=0.5)
     written = collections.Counter()
     for log_time, topic, cdr, stamp in planned_messages(plan):
@@ -176,6 +177,10 @@ def test_low_disk_pauses_images_but_keeps_imu_odometry_and_poses(tmp_path):
     assert stats.disk_low and stats.skipped_low_disk == {n: c for n, c in plan.counts.items() if n in droppable}
     assert dict(written) == {n: c for n, c in plan.counts.items() if n not in droppable}
     assert rosbags_counts(tmp_path / "cap")[0] == dict(written)
+    (pause,) = stats.image_pauses  # the pause is data: in metadata.yaml's custom_data (rosbags opened it above)
+    assert pause.end_ns is None and pause.skipped == stats.skipped_low_disk and stats.stopped_reason == ""
+    custom = yaml.safe_load((tmp_path / "cap" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["custom_data"]
+    assert json.loads(custom["rag3dsg.image_pauses"]) == [pause.to_dict()]
 
 
 def test_fsync_interval_zero_closes_a_chunk_at_every_write(tmp_path):
@@ -216,3 +221,13 @@ def test_empty_capture_has_valid_metadata(tmp_path):
     McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="empty")).close()
     with AnyReader([tmp_path / "empty"]) as reader:
         assert reader.message_count == 0
+
+
+def test_the_hard_floor_is_checked_against_the_low_water_mark(tmp_path):
+    with pytest.raises(ValueError, match="hard_floor_free_disk_bytes .* below min_free_disk_bytes"):
+        RecorderConfig(min_free_disk_bytes=100, resume_free_disk_bytes=200, hard_floor_free_disk_bytes=100).validate()
+    with pytest.raises(ValueError, match="hard_floor_free_disk_bytes must be an integer >= 0"):
+        RecorderConfig(hard_floor_free_disk_bytes=-1).validate()
+    # images never paused (min_free 0) with a floor: allowed, the file is still finished before the disk is full
+    RecorderConfig(min_free_disk_bytes=0, resume_free_disk_bytes=0, hard_floor_free_disk_bytes=10).validate()
+    RecorderConfig().validate()

@@ -239,6 +239,9 @@ recorder:
   min_free_disk_bytes: 1073741824
   # Free disk above which images are recorded again after a low-disk pause (hysteresis).
   resume_free_disk_bytes: 2147483648
+  # Free disk below which recording stops (file finished with its footer, metadata.yaml written):
+  # below min_free_disk_bytes unless that is 0, and above what one disk_check_interval_s of writing takes.
+  hard_floor_free_disk_bytes: 268435456
   # How often free disk space is measured (seconds).
   disk_check_interval_s: 1.0
 # Queue sizes.

@@ -3,7 +3,9 @@
 Rates and gaps are measured on log time (the host receive time the recorder writes, and what
 every MCAP orders by), so a gap is time in which the agent recorded nothing on that topic.
 Pose coverage compares header stamps: a colour frame counts as posed when a /camera/pose
-message carries exactly its stamp, which is how the agent pairs them.
+message carries exactly its stamp, which is how the agent pairs them. The recorder's low-disk
+pauses of images and an early stop are read from metadata.yaml's custom_data (a capture
+directory; a lone .mcap file has no metadata.yaml to carry them).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from edge_agent.sinks.rosbag2_metadata import METADATA_FILE
+from edge_agent.sinks.disk_watch import ImagePause, pauses_from_custom_data
+from edge_agent.sinks.rosbag2_metadata import METADATA_FILE, read_custom_data
 from edge_agent.sinks.recover import RECOVERED_SUFFIX, has_summary
 from shared import messages
 from shared.mcap_chunks import BadChunk, iter_checked_messages
@@ -103,6 +106,10 @@ class CaptureInfo:
     """None when the capture has no colour images."""
     bad_chunks: list[BadChunk] = field(default_factory=list)
     """Chunks whose CRC or records were damaged; their messages are not counted above."""
+    image_pauses: list[ImagePause] = field(default_factory=list)
+    """Intervals in which the recorder left images out for low disk (from metadata.yaml)."""
+    recording_stopped: str = ""
+    """Why the recorder stopped early (free disk below its hard floor, a full disk); '' when it did not."""
 
     @property
     def duration_s(self) -> float:
@@ -192,10 +199,11 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
     coverage = None
     if color_stamps:
         coverage = PoseCoverage(len(color_stamps), sum(1 for s in color_stamps if s in pose_stamps), status_counts)
+    pauses, stopped = pauses_from_custom_data(read_custom_data(path)) if path.is_dir() else ([], "")
     return CaptureInfo(path=path, files=files, message_count=sum(t.count for t in topics),
                        start_ns=min((t.first_ns for t in topics), default=0),
                        end_ns=max((t.last_ns for t in topics), default=0), topics=topics, pose_coverage=coverage,
-                       bad_chunks=bad_chunks)
+                       bad_chunks=bad_chunks, image_pauses=pauses, recording_stopped=stopped)
 
 
 def _topic_info(name: str, msgtype: str, log_times: np.ndarray, gap_threshold_s: float | None,
@@ -227,6 +235,10 @@ def format_capture_info(info: CaptureInfo, max_gaps_listed: int = 10) -> str:
     lines.append(f"messages: {info.message_count}")
     for chunk in info.bad_chunks:
         lines.append(f"DAMAGED: {chunk.describe()}")
+    for pause in info.image_pauses:
+        lines.append(f"images paused for low disk: {pause.describe()}")
+    if info.recording_stopped:
+        lines.append(f"RECORDING STOPPED EARLY: {info.recording_stopped}")
     header = ("topic", "type", "count", "rate Hz", "largest gap s", "gaps")
     rows = [(t.name, t.msgtype, str(t.count), f"{t.rate_hz:.2f}", f"{t.largest_gap_ns / NS_PER_SECOND:.3f}", str(len(t.gaps)))
             for t in info.topics]

@@ -21,8 +21,16 @@ numbers count per topic across files, so a gap in them is a dropped message.
 Durability. A chunk reaches the operating system as soon as it is closed (a SIGKILL loses at
 most the chunk being filled); every `fsync_interval_s` the open chunk is closed and the file
 fsynced, so a power cut loses at most that much time. `recover` rebuilds a file whose footer
-never got written. When free disk falls below the low-water mark, droppable topics (images)
-are skipped and counted while IMU, odometry, poses and TF keep being recorded.
+never got written.
+
+Disk space (edge_agent/sinks/disk_watch.py). Below a low-water mark images are paused while IMU,
+odometry, poses and TF are still recorded (metadata.yaml records the pause as it starts, at each
+sync while it lasts and when it ends, so a crash keeps it for `recover`); below a hard floor
+recording stops with the file finished and metadata.yaml written (`stopped_reason` says why;
+write() returns False). If the disk fills anyway (ENOSPC, EDQUOT: a burst, another process),
+write() does not raise: the chunk being written is lost, the file is cut back to its last whole
+chunk and finished there (edge_agent/sinks/mcap_seal.py; if even that does not fit it is left
+for `recover`), metadata.yaml is written if it fits, and recording stops.
 
 Listeners. `add_listener` registers a `RecorderListener` (the Zenoh streamer, the backfill
 store) told about every message the moment it is written, in write order, with its capture
@@ -34,137 +42,36 @@ one is logged and never stops the recording.
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
-import re
-import shutil
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, BinaryIO, Literal
+from typing import BinaryIO
 
-import tyro
-from mcap.writer import CompressionType, Writer
+from mcap.records import Channel, Schema
+from mcap.writer import Writer
 
 from shared.messages import MESSAGE_ENCODING, SCHEMA_ENCODING, message_definition
 from shared.timeutil import NS_PER_SECOND, format_stamp, wall_clock_ns
-from edge_agent.sinks.rosbag2_metadata import (
-    FileRecord,
-    TopicRecord,
-    capture_file_name,
-    offered_qos_profiles,
-    write_capture_metadata,
-)
+from edge_agent.sinks.disk_watch import DiskEvent, DiskWatch, ImagePause, pauses_to_custom_data
+from edge_agent.sinks.mcap_seal import seal_in_place
+from edge_agent.sinks.recorder_types import COMPRESSION, RecorderConfig, RecorderListener, RecorderStats
+from edge_agent.sinks.recorder_types import Compression, RecorderClosedError  # noqa: F401 (re-exported)
+from edge_agent.sinks.rosbag2_metadata import (FileRecord, TopicRecord, capture_file_name, offered_qos_profiles,
+                                               write_capture_metadata)
 from shared.topics import Topic
 
 log = logging.getLogger(__name__)
 
-Compression = Literal["none", "lz4", "zstd"]
-_COMPRESSION = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-_CAPTURE_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 PROFILE = "ros2"
 """MCAP header profile: ROS 2 messages with CDR encoding."""
 LIBRARY = "rag3dsg edge_agent McapRecorder"
 """Written into each file's MCAP header, after the mcap library's own identifier."""
-
-
-@dataclass
-class RecorderConfig:
-    """Where and how a capture is written.
-
-    Chunk compression was chosen by measurement (`python -m benchmarks.mcap_compression`: 300
-    RGB-D pairs of 640x480 16UC1 depth from the synthetic office, D435 noise model, plus 70 kB
-    JPEG colour, 4 MiB chunks; AMD EPYC, 2 cores; CPU from time.process_time). CPU per pair
-    and bytes per pair: none 0.71 ms / 685 kB, lz4 1.58 ms / 669 kB, zstd 6.19 ms / 494 kB.
-    For comparison, PNG-encoding the depth image costs 11.8 ms (406 kB) and JPEG colour 2.0 ms.
-    At 30 Hz zstd alone would take 0.19 of a core of the agent's 0.3-core budget on a 2-core
-    machine and lz4 saves only 2 % (sensor noise defeats it), while uncompressed costs 0.02 of
-    a core for about 21 MB/s (74 GB per hour). Default: "none". Choose "zstd" only where disk
-    space or write bandwidth, not CPU, is the tighter limit.
-    """
-
-    output_dir: Annotated[Path, tyro.conf.arg(aliases=["--out"])] = Path("captures")
-    """Folder that receives the capture directory (created if missing)."""
-    capture_name: str = ""
-    """Name of the capture directory and stem of its files; "" = 'capture_<UTC time>' when opened."""
-    chunk_size_bytes: int = 4 * 1024 * 1024
-    """Uncompressed bytes collected before a chunk is closed (a SIGKILL loses at most one chunk)."""
-    compression: Compression = "none"
-    """Chunk compression: 'none', 'lz4' or 'zstd' (see the class docstring for the measurement)."""
-    split_size_bytes: int = 2 * 1024**3
-    """Start the next file once the current one holds this many bytes; 0 = never split by size."""
-    split_duration_s: float = 0.0
-    """Start the next file once the current one spans this many seconds of log time; 0 = never."""
-    fsync_interval_s: float = 1.0
-    """Close the open chunk and fsync at least this often (seconds): the most a power cut loses."""
-    min_free_disk_bytes: int = 1024**3
-    """Low-water mark of free disk: below it droppable topics (images) are skipped, the rest kept."""
-    resume_free_disk_bytes: int = 2 * 1024**3
-    """Free disk above which images are recorded again after a low-disk pause (hysteresis)."""
-    disk_check_interval_s: float = 1.0
-    """How often free disk space is measured (seconds)."""
-
-    def validate(self) -> None:
-        if self.compression not in _COMPRESSION:
-            raise ValueError(f"RecorderConfig.compression must be one of {sorted(_COMPRESSION)}, got {self.compression!r}")
-        if self.capture_name and not _CAPTURE_NAME.match(self.capture_name):
-            raise ValueError(f"RecorderConfig.capture_name may hold only letters, digits, '_', '.', '-', got {self.capture_name!r}")
-        for name in ("chunk_size_bytes", "split_size_bytes", "min_free_disk_bytes", "resume_free_disk_bytes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"RecorderConfig.{name} must be an integer >= 0, got {value!r}")
-        for name in ("split_duration_s", "fsync_interval_s", "disk_check_interval_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"RecorderConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
-        if self.resume_free_disk_bytes < self.min_free_disk_bytes:
-            raise ValueError(f"RecorderConfig.resume_free_disk_bytes ({self.resume_free_disk_bytes}) must be >= "
-                             f"min_free_disk_bytes ({self.min_free_disk_bytes})")
-
-
-@dataclass
-class RecorderStats:
-    """What the recorder has written so far (a snapshot)."""
-
-    capture_dir: Path
-    """The capture directory."""
-    bytes_written: int = 0
-    """Bytes in all files, including the open chunk's part already written (not its buffer)."""
-    messages_per_topic: dict[str, int] = field(default_factory=dict)
-    """Messages recorded per topic name."""
-    messages_in_closed_chunks: int = 0
-    """Messages (all topics) whose chunk has been handed to the operating system."""
-    skipped_low_disk: dict[str, int] = field(default_factory=dict)
-    """Droppable messages not recorded because free disk was below the low-water mark."""
-    disk_low: bool = False
-    """True while images are paused for lack of disk space."""
-    free_disk_bytes: int = -1
-    """Free disk at the last check (-1 before the first)."""
-    files: list[Path] = field(default_factory=list)
-    """Every .mcap file of the capture so far, the open one last."""
-
-    @property
-    def message_count(self) -> int:
-        return sum(self.messages_per_topic.values())
-
-
-class RecorderClosedError(RuntimeError):
-    """write() after close()."""
-
-
-class RecorderListener:
-    """Told what the recorder writes; every method runs in the writer thread and must return at once."""
-
-    def on_message(self, seq: int, topic: Topic, cdr: bytes, log_time_ns: int, publish_time_ns: int) -> None:
-        """A message was written; `seq` counts the capture's messages before it (0, 1, 2, ... across files)."""
-
-    def on_flushed(self, path: Path, start_offset: int, end_offset: int, messages_on_disk: int, finished: bool) -> None:
-        """Bytes [start_offset, end_offset) of `path` reached the operating system; together with the ranges
-        before them they hold the capture's messages with seq < messages_on_disk. `finished`: the file is
-        complete (footer written) and gets no more bytes."""
-
-    def on_closed(self, message_count: int) -> None:
-        """The capture is closed: its messages are seq 0 .. message_count - 1, all on disk."""
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+"""OSError numbers that mean the disk (or the quota) is full: the recorder stops instead of raising."""
+_MESSAGE_OVERHEAD = 31 + 16  # a Message record's fixed fields, and its message index entry
 
 
 class McapRecorder:
@@ -196,15 +103,21 @@ class McapRecorder:
         self._listeners: list[RecorderListener] = []
         self._listener_errors = 0
         self._closed_bytes = 0
-        self._disk_low = False
-        self._free_disk = -1
-        self._next_disk_check = 0.0
+        config = self.config
+        self._disk = DiskWatch(self.capture_dir, config.min_free_disk_bytes, config.resume_free_disk_bytes,
+                               config.hard_floor_free_disk_bytes, config.disk_check_interval_s)
+        self._stopped = ""
+        self._skipped_after_stop: dict[str, int] = {}
+        self._pending_bytes = 0  # added to the open chunk, not yet handed to the OS
         # the open file
         self._file: BinaryIO | None = None
         self._writer: Writer | None = None
         self._current: FileRecord | None = None
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
+        self._records: list[Schema | Channel] = []  # the open file's schemas and channels, to seal it
+        self._file_topic_counts: dict[str, int] = {}
+        self._chunks_in_file = 0
         self._flushed_position = 0
         self._last_sync = time.monotonic()
 
@@ -221,7 +134,7 @@ class McapRecorder:
                 raise RecorderClosedError(f"capture {self.capture_dir} is closed; cannot write {topic.name}")
             self._writing_thread = threading.get_ident()
             try:
-                return self._write_locked(topic, bytes(cdr), log_time_ns, publish_time_ns)
+                return bool(self._unless_disk_full(self._write_locked, topic, bytes(cdr), log_time_ns, publish_time_ns))
             finally:
                 self._writing_thread = None
                 if self._close_requested:
@@ -241,7 +154,7 @@ class McapRecorder:
         """Close the open chunk and fsync now (the writer calls this itself every fsync_interval_s)."""
         with self._lock:
             if self._writer is not None:
-                self._sync_locked()
+                self._unless_disk_full(self._sync_locked)
 
     def close(self) -> None:
         """Finish the open file and write metadata.yaml. Idempotent."""
@@ -255,6 +168,11 @@ class McapRecorder:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def stopped_reason(self) -> str:
+        """Why recording stopped before close() ('' while recording): see the module docstring."""
+        return self._stopped
+
     def stats(self) -> RecorderStats:
         with self._lock:
             files = [self.capture_dir / f.path for f in self._closed_files]
@@ -266,7 +184,9 @@ class McapRecorder:
                 capture_dir=self.capture_dir, bytes_written=self._closed_bytes + open_bytes,
                 messages_per_topic={name: t.message_count for name, t in self._topics.items()},
                 messages_in_closed_chunks=self._closed_chunk_messages, skipped_low_disk=dict(self._skipped),
-                disk_low=self._disk_low, free_disk_bytes=self._free_disk, files=files,
+                disk_low=self._disk.low, free_disk_bytes=self._disk.free_bytes, files=files,
+                image_pauses=[ImagePause(p.start_ns, p.end_ns, p.free_bytes, dict(p.skipped)) for p in self._disk.pauses],
+                stopped_reason=self._stopped, skipped_after_stop=dict(self._skipped_after_stop),
             )
 
     def __enter__(self) -> McapRecorder:
@@ -277,11 +197,20 @@ class McapRecorder:
 
     # internals --------------------------------------------------------------------------
     def _write_locked(self, topic: Topic, cdr: bytes, log_time_ns: int, publish_time_ns: int) -> bool:
-        now = time.monotonic()
-        if now >= self._next_disk_check:
-            self._check_disk(now)
-        if topic.droppable and self._disk_low:
+        if not self._stopped:
+            reserve = self._pending_bytes + 4096 + 256 * self._chunks_in_file  # the open chunk, then the summary
+            event = self._disk.check(time.monotonic(), log_time_ns, reserve)
+            if event is DiskEvent.FLOOR:
+                self._stop(f"free disk {self._disk.free_bytes / 1e6:.2f} MB fell below the hard floor "
+                           f"{self.config.hard_floor_free_disk_bytes / 1e6:.2f} MB at log time {format_stamp(log_time_ns)}")
+            elif event is not DiskEvent.NONE:  # a pause is on disk as soon as it starts or ends (recover keeps it)
+                self._write_metadata(with_open_file=True)
+        if self._stopped:
+            self._skipped_after_stop[topic.name] = self._skipped_after_stop.get(topic.name, 0) + 1
+            return False
+        if topic.droppable and self._disk.low:
             self._skipped[topic.name] = self._skipped.get(topic.name, 0) + 1
+            self._disk.skip(topic.name)
             return False
         current = self._current
         if (current is not None and self.config.split_duration_s > 0 and current.message_count
@@ -299,6 +228,8 @@ class McapRecorder:
         assert self._writer is not None and self._file is not None and self._current is not None
         self._writer.add_message(channel_id, log_time=log_time_ns, data=cdr, publish_time=publish_time_ns, sequence=sequence)
         self._current.add(topic.name, log_time_ns)
+        self._file_topic_counts[topic.name] = self._file_topic_counts.get(topic.name, 0) + 1
+        self._pending_bytes += len(cdr) + _MESSAGE_OVERHEAD
         seq = self._messages_written
         self._messages_written += 1
         if self._listeners:
@@ -321,13 +252,16 @@ class McapRecorder:
         assert self._writer is not None
         schema_id = self._schemas.get(topic.msgtype)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=topic.msgtype, encoding=SCHEMA_ENCODING, data=message_definition(topic.msgtype).encode())
+            definition = message_definition(topic.msgtype).encode()
+            schema_id = self._writer.register_schema(name=topic.msgtype, encoding=SCHEMA_ENCODING, data=definition)
             self._schemas[topic.msgtype] = schema_id
+            self._records.append(Schema(schema_id, definition, SCHEMA_ENCODING, topic.msgtype))
+        metadata = {"offered_qos_profiles": self._topics[topic.name].offered_qos_profiles}
         channel_id = self._writer.register_channel(
-            topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
-            metadata={"offered_qos_profiles": self._topics[topic.name].offered_qos_profiles})
+            topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id, metadata=metadata)
         self._channels[topic.name] = channel_id
+        self._records.append(Channel(channel_id, topic.name, MESSAGE_ENCODING, metadata, schema_id))
+        self._pending_bytes += len(topic.name) + len(metadata["offered_qos_profiles"]) + 64
         return channel_id
 
     def _open_file(self) -> None:
@@ -337,11 +271,15 @@ class McapRecorder:
             raise FileExistsError(f"{path} already exists; refusing to overwrite a capture file")
         self._file = open(path, "xb")
         self._writer = Writer(self._file, chunk_size=self.config.chunk_size_bytes,
-                              compression=_COMPRESSION[self.config.compression])
+                              compression=COMPRESSION[self.config.compression])
         self._writer.start(profile=PROFILE, library=f"{LIBRARY}; mcap-python")
         self._current = FileRecord(path.name)
         self._channels = {}
         self._schemas = {}
+        self._records = []
+        self._file_topic_counts = {}
+        self._chunks_in_file = 0
+        self._pending_bytes = 0
         self._file.flush()
         self._flushed_position = self._file.tell()
         self._last_sync = time.monotonic()
@@ -351,6 +289,8 @@ class McapRecorder:
         assert self._file is not None and self._current is not None
         self._file.flush()
         start, self._flushed_position = self._flushed_position, self._file.tell()
+        self._pending_bytes = 0
+        self._chunks_in_file += 1
         self._closed_chunk_messages = self._messages_before_current() + self._current.message_count
         if self._listeners and self._flushed_position != start:
             self._notify("on_flushed", self.capture_dir / self._current.path, start, self._flushed_position,
@@ -375,18 +315,24 @@ class McapRecorder:
         self._chunk_closed()
         os.fsync(self._file.fileno())
         self._last_sync = time.monotonic()
+        if self._disk.low:  # the pause's counts so far, as durable as the messages
+            self._write_metadata(with_open_file=True)
 
     def _finish_file(self) -> None:
         writer, stream, current = self._writer, self._file, self._current
         if writer is None or stream is None or current is None:
             return
-        self._writer = self._file = self._current = None
         try:
             writer.finish()
             stream.flush()
             os.fsync(stream.fileno())
-        finally:
-            stream.close()
+        except BaseException as error:
+            if not (isinstance(error, OSError) and error.errno in DISK_FULL_ERRNOS):  # a full disk: sealed by the caller
+                self._writer = self._file = self._current = None
+                stream.close()
+            raise
+        self._writer = self._file = self._current = None
+        stream.close()
         current.size_bytes = (self.capture_dir / current.path).stat().st_size
         self._closed_files.append(current)
         self._closed_bytes += current.size_bytes
@@ -398,30 +344,83 @@ class McapRecorder:
         self._write_metadata()
         log.info("finished %s: %d messages, %d bytes", current.path, current.message_count, current.size_bytes)
 
-    def _write_metadata(self) -> None:
-        write_capture_metadata(self.capture_dir, self._closed_files, list(self._topics.values()))
+    def _write_metadata(self, with_open_file: bool = False) -> None:
+        custom = pauses_to_custom_data(self._disk.pauses, self._stopped)
+        files = list(self._closed_files)
+        if with_open_file:  # the file being written (or the one this write opens) is part of the capture
+            files.append(self._current or FileRecord(capture_file_name(self.name, len(self._closed_files))))
+        try:
+            write_capture_metadata(self.capture_dir, files, list(self._topics.values()), custom)
+        except OSError as error:
+            if error.errno not in DISK_FULL_ERRNOS:
+                raise
+            log.error("%s/metadata.yaml could not be written (%s); `edge-agent recover %s --out DIR` rebuilds it",
+                      self.capture_dir, error.strerror, self.capture_dir)
 
     def _close_locked(self) -> None:
         self._close_requested = False
         if self._closed:
             return
         self._closed = True
-        self._finish_file()
+        self._unless_disk_full(self._finish_file)
         self._write_metadata()
         if self._listeners:
             self._notify("on_closed", self._messages_written)
 
-    def _check_disk(self, now: float) -> None:
-        self._next_disk_check = now + self.config.disk_check_interval_s
+    def _unless_disk_full(self, action, *args):
+        """action(*args); a full disk stops the recording (see the module docstring) and gives None."""
         try:
-            self._free_disk = shutil.disk_usage(self.capture_dir).free
+            return action(*args)
         except OSError as error:
-            log.warning("could not measure free disk at %s: %s", self.capture_dir, error)
-            return
-        if not self._disk_low and self._free_disk < self.config.min_free_disk_bytes:
-            self._disk_low = True
-            log.error("free disk %d MB is below the low-water mark %d MB: images paused, IMU/odometry/poses still recorded",
-                      self._free_disk // 10**6, self.config.min_free_disk_bytes // 10**6)
-        elif self._disk_low and self._free_disk >= self.config.resume_free_disk_bytes:
-            self._disk_low = False
-            log.warning("free disk back to %d MB: recording images again", self._free_disk // 10**6)
+            if error.errno not in DISK_FULL_ERRNOS:
+                raise
+            self._stop_after_write_error(error)
+            return None
+
+    def _stop(self, reason: str) -> None:
+        """Stop recording cleanly: finish the file (footer) and write metadata.yaml."""
+        self._stopped = reason
+        log.error("recording stopped: %s; %s is finished and nothing more is recorded", reason, self.capture_dir)
+        self._unless_disk_full(self._finish_file)
+        self._write_metadata()
+
+    def _stop_after_write_error(self, error: OSError) -> None:
+        """The disk filled while writing: keep the whole chunks on disk, finish the file there, stop."""
+        stream, current, end = self._file, self._current, self._flushed_position
+        self._writer = self._file = self._current = None
+        self._stopped = self._stopped or f"the disk filled ({error.strerror}) while writing {self.capture_dir}"
+        what = "nothing was open"
+        if stream is not None and current is not None:
+            try:
+                stream.close()  # what its buffer still holds cannot be written; the file is cut back anyway
+            except OSError:
+                pass
+            what = self._seal(self.capture_dir / current.path, current, end)
+        log.error("recording stopped: %s; %s", self._stopped, what)
+        self._write_metadata()
+
+    def _seal(self, path: Path, current: FileRecord, end: int) -> str:
+        """Finish `path` at `end`, its last whole chunk (mcap_seal); says what became of it."""
+        lost = self._messages_before_current() + current.message_count - self._closed_chunk_messages
+        if end == 0:  # not even its header reached the disk
+            path.unlink(missing_ok=True)
+            return f"{path} held nothing and was removed"
+        try:
+            channels = [r for r in self._records if isinstance(r, Channel)]
+            statistics = seal_in_place(path, end, [r for r in self._records if isinstance(r, Schema)], channels)
+        except (OSError, ValueError) as problem:
+            return (f"the {lost} messages of the chunk being written are lost and {path} holds whole chunks without a "
+                    f"footer ({problem}): run `edge-agent recover {path} --out DIR` on a disk with room")
+        for channel in channels:  # per-topic counts: what is on disk
+            self._topics[channel.topic].message_count -= (self._file_topic_counts.get(channel.topic, 0)
+                                                          - statistics.channel_message_counts.get(channel.id, 0))
+        current.message_count = statistics.message_count
+        current.start_ns, current.end_ns = statistics.message_start_time, statistics.message_end_time
+        current.size_bytes = path.stat().st_size
+        self._closed_files.append(current)
+        self._closed_bytes += current.size_bytes
+        self._closed_chunk_messages, self._flushed_position = self._messages_before_current(), 0
+        if self._listeners:
+            self._notify("on_flushed", path, end, current.size_bytes, self._closed_chunk_messages, True)
+        return (f"the {lost} messages of the chunk being written are lost; {path} is finished with its footer and "
+                f"the {statistics.message_count} messages before them")

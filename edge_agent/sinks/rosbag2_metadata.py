@@ -1,12 +1,17 @@
 """rosbag2's metadata.yaml for a capture directory: what `rosbags`, `ros2 bag info` and
-`ros2 bag play` read to find the capture's files, topics and counts."""
+`ros2 bag play` read to find the capture's files, topics and counts.
+
+What rosbag2 has no field for (the recorder's low-disk image pauses, an early stop) goes into
+`custom_data`, rosbag2's map of strings: rosbag2's reader looks it up from metadata version 6 on
+and, like any key it does not read, leaves it alone in the version 5 written here; rosbags
+passes it through (ReaderMetadata.custom)."""
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import yaml
 
@@ -79,8 +84,9 @@ class FileRecord:
         self.message_count += 1
 
 
-def capture_metadata(files: Sequence[FileRecord], topics: Sequence[TopicRecord]) -> dict:
-    """The rosbag2 metadata.yaml content of a capture made of `files`."""
+def capture_metadata(files: Sequence[FileRecord], topics: Sequence[TopicRecord],
+                     custom_data: Mapping[str, str] | None = None) -> dict:
+    """The rosbag2 metadata.yaml content of a capture made of `files` (custom_data only when given)."""
     used = [f for f in files if f.message_count]
     start = min((f.start_ns for f in used), default=0)
     end = max((f.end_ns for f in used), default=0)
@@ -104,19 +110,26 @@ def capture_metadata(files: Sequence[FileRecord], topics: Sequence[TopicRecord])
              "duration": {"nanoseconds": f.end_ns - f.start_ns}, "message_count": f.message_count}
             for f in files
         ],
+        **({"custom_data": {str(k): str(v) for k, v in custom_data.items()}} if custom_data else {}),
     }}
 
 
-def write_capture_metadata(capture_dir: Path, files: Sequence[FileRecord], topics: Sequence[TopicRecord]) -> Path:
-    """Atomically (temp file, fsync, rename) write metadata.yaml of a capture directory."""
+def write_capture_metadata(capture_dir: Path, files: Sequence[FileRecord], topics: Sequence[TopicRecord],
+                           custom_data: Mapping[str, str] | None = None) -> Path:
+    """Atomically (temp file, fsync, rename) write metadata.yaml of a capture directory; a failed
+    write (a full disk) removes the temporary file and leaves the previous metadata.yaml as it was."""
     path = Path(capture_dir) / METADATA_FILE
-    text = yaml.safe_dump(capture_metadata(files, topics), default_flow_style=False, sort_keys=False)
+    text = yaml.safe_dump(capture_metadata(files, topics, custom_data), default_flow_style=False, sort_keys=False)
     temporary = path.with_name(METADATA_FILE + ".tmp")
-    with open(temporary, "w", encoding="utf-8") as stream:
-        stream.write(text)
-        stream.flush()
-        os.fsync(stream.fileno())
-    os.replace(temporary, path)
+    try:
+        with open(temporary, "w", encoding="utf-8") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
     try:  # make the rename itself durable
         directory = os.open(capture_dir, os.O_RDONLY)
         try:
@@ -128,3 +141,12 @@ def write_capture_metadata(capture_dir: Path, files: Sequence[FileRecord], topic
     return path
 
 
+def read_custom_data(capture_dir: Path) -> dict[str, str]:
+    """custom_data of a capture's metadata.yaml; {} when there is none or the file cannot be read."""
+    try:
+        info = yaml.safe_load((Path(capture_dir) / METADATA_FILE).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return {}
+    bag = info.get("rosbag2_bagfile_information") if isinstance(info, dict) else None
+    custom = bag.get("custom_data") if isinstance(bag, dict) else None
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}

@@ -15,6 +15,7 @@ so an interrupted conversion leaves no half capture.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import re
@@ -272,6 +273,10 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
         with recorder:
             for frame in chosen:
                 _write_frame(recorder, frame, index, config, up.T_map_dataset)
+                if recorder.stopped_reason:
+                    break
+        if recorder.stopped_reason:  # the disk filled (or fell below the recorder's hard floor): no partial capture
+            raise OSError(errno.ENOSPC, f"converting into {out} stopped after part of the frames: {recorder.stopped_reason}")
         if out.exists():
             out.rmdir()
         out.parent.mkdir(parents=True, exist_ok=True)

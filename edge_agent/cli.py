@@ -3,7 +3,7 @@
     edge-agent run --config agent.yaml                        capture from the devices (exit 1: the disk filled)
     edge-agent run --sim office --seed 7 --seconds 20 --out DIR   the synthetic world, same pipeline
     edge-agent info CAPTURE                                   topics, counts, rates, gaps, pose coverage
-    edge-agent recover CAPTURE_OR_FILE                        rebuild files a crash left without a footer
+    edge-agent recover CAPTURE_OR_FILE [--out DIR]            rebuild files a crash left without a footer
     edge-agent topics                                         the recorded topics and their Zenoh keys
 """
 
@@ -54,22 +54,30 @@ def info_command(args: Sequence[str]) -> int:
 
 
 def recover_command(args: Sequence[str]) -> int:
-    from edge_agent.sinks.recover import recover
+    from edge_agent.sinks.recover import RecoverError, recover
 
     parser = argparse.ArgumentParser(
         prog="edge-agent recover",
-        description="Rebuild .mcap files left without a footer (crash, power cut): everything up to the last complete "
-                    "chunk is written to FILE.recovered.mcap; the original is never changed.",
+        description="Rebuild .mcap files left without a footer (crash, power cut, full disk): every complete chunk "
+                    "is written to FILE.recovered.mcap; the original is never changed. Exit 1 when the output "
+                    "cannot be written (its partial file is removed).",
     )
     parser.add_argument("path", type=Path, help="a capture directory or one .mcap file")
     parser.add_argument("--output", type=Path, default=None, help="output file (single-file recovery only)")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="write into DIR instead, leaving the source's folder as it is (a capture directory "
+                             "becomes DIR/NAME, a complete capture); for a full disk")
     options = parser.parse_args(list(args))
     if not options.path.exists():
         raise FileNotFoundError(f"no such capture: {options.path}")
-    report = recover(options.path, options.output)
+    try:
+        report = recover(options.path, options.output, options.out)
+    except RecoverError as error:
+        print(f"edge-agent recover: error: {error}", file=sys.stderr)
+        return 1
     for item in report.files:
         if item.already_complete:
-            print(f"{item.source}: complete, nothing to recover")
+            print(f"{item.source}: complete, " + (f"copied to {item.output}" if item.output else "nothing to recover"))
         else:
             print(f"{item.source} -> {item.output}: kept {item.message_count} messages in {item.chunks_kept} chunks, "
                   f"dropped a {item.truncated_tail_bytes}-byte unfinished tail ({item.stop_reason})")

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -19,8 +22,13 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 from rosbags.highlevel import AnyReader
 
+from edge_agent.cli import main as edge_agent
+from edge_agent.sinks.capture_info import capture_info
+from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from edge_agent.sinks.recover import has_summary, recover
-from tests.mcap_util import CapturePlan, record_capture
+from shared import topics
+from tests.mcap_util import T0_NS, CapturePlan, planned_messages, record_capture
+from tests.tmpfs_util import fill, tmpfs  # noqa: F401 (the fixture)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -204,3 +212,123 @@ def test_recover_skips_a_damaged_chunk_and_keeps_every_chunk_after_it(tmp_path):
     assert max(kept_times) > end_ns  # the chunks after the damaged one are kept
     assert not any(start_ns < t < end_ns for t in kept_times)  # none of the damaged chunk's messages
     assert 0 < len(kept_times) < total
+
+
+def _cut_inside_the_last_chunk(file: Path) -> None:
+    with open(file, "rb") as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    file.write_bytes(file.read_bytes()[: max(c.chunk_start_offset for c in chunks) + 100])
+
+
+PAUSE = {"start_ns": T0_NS + 500_000_000, "end_ns": None, "free_bytes": 1000, "skipped": {"/camera/color/image_raw/compressed": 7}}
+
+
+def _with_a_pause(capture: Path) -> None:
+    """What the recorder writes into metadata.yaml when images were paused for low disk."""
+    path = capture / "metadata.yaml"
+    metadata = yaml.safe_load(path.read_text())
+    metadata["rosbag2_bagfile_information"]["custom_data"] = {"rag3dsg.image_pauses": json.dumps([PAUSE])}
+    path.write_text(yaml.safe_dump(metadata, sort_keys=False))
+
+
+def test_recover_out_writes_a_complete_capture_elsewhere_and_leaves_the_source_as_it_was(tmp_path):
+    _, plan = record_capture(tmp_path / "src", split_size_bytes=300_000, chunk_size_bytes=40_000)
+    capture = tmp_path / "src" / "cap"
+    files = sorted(capture.glob("cap_*.mcap"))
+    assert len(files) >= 3
+    _cut_inside_the_last_chunk(files[-1])
+    _with_a_pause(capture)
+    (capture / "agent_config.yaml").write_text("robot: scout\n")
+    before = {p.name: sha256(p) for p in capture.iterdir()}
+
+    assert edge_agent(["recover", str(capture), "--out", str(tmp_path / "elsewhere")]) == 0
+
+    assert {p.name: sha256(p) for p in capture.iterdir()} == before  # nothing added or changed beside the source
+    out = tmp_path / "elsewhere" / "cap"
+    recovered = files[-1].name.replace(".mcap", ".recovered.mcap")
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [f.name for f in files[:-1]] + [recovered, "metadata.yaml", "agent_config.yaml"])
+    assert all(sha256(out / f.name) == before[f.name] for f in files[:-1])  # complete files copied as they are
+    metadata = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert metadata["relative_file_paths"] == [f.name for f in files[:-1]] + [recovered]
+    with AnyReader([out]) as bag:
+        total = sum(1 for _ in bag.messages())
+    assert total == metadata["message_count"] and 0 < sum(plan.counts.values()) - total
+    (pause,) = capture_info(out).image_pauses  # the recorder's pause travels with the capture
+    assert pause.to_dict() == PAUSE
+
+
+def test_recover_beside_the_source_keeps_the_pauses_in_metadata(tmp_path):
+    record_capture(tmp_path, CapturePlan(seconds=0.6), chunk_size_bytes=30_000)
+    _cut_inside_the_last_chunk(tmp_path / "cap" / "cap_0.mcap")
+    _with_a_pause(tmp_path / "cap")
+    recover(tmp_path / "cap")
+    (pause,) = capture_info(tmp_path / "cap").image_pauses
+    assert pause.to_dict() == PAUSE
+
+
+def test_recover_on_a_full_disk_removes_its_partial_output_says_why_and_out_writes_elsewhere(tmp_path, tmpfs, capsys):
+    """Issue 14 (8): on the full disk recover left a 0-byte .tmp (and a traceback)."""
+    disk = tmpfs(6)
+    _, plan = record_capture(disk, CapturePlan(seconds=2.0), chunk_size_bytes=64 * 1024, min_free_disk_bytes=0,
+                             resume_free_disk_bytes=0, hard_floor_free_disk_bytes=0)
+    crashed = disk / "cap" / "cap_0.mcap"
+    _cut_inside_the_last_chunk(crashed)
+    digest, listing = sha256(crashed), sorted(p.name for p in (disk / "cap").iterdir())
+    fill(disk, leave_free_bytes=200_000)  # the file is about 1.5 MB
+
+    assert edge_agent(["recover", str(crashed)]) == 1
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and ".tmp was removed" in err and "--out DIR" in err
+    assert sorted(p.name for p in (disk / "cap").iterdir()) == listing and sha256(crashed) == digest
+
+    assert edge_agent(["recover", str(crashed), "--out", str(tmp_path / "elsewhere")]) == 0
+    output = tmp_path / "elsewhere" / "cap_0.recovered.mcap"
+    with open(output, "rb") as stream:
+        kept = make_reader(stream).get_summary().statistics.message_count
+    assert 0 < sum(plan.counts.values()) - kept < 300  # all but the cut-off last chunk
+    assert sorted(p.name for p in (disk / "cap").iterdir()) == listing
+
+
+def test_recover_streams_its_memory_does_not_grow_with_the_file(tmp_path):
+    """Issue 14 (8): recover held the whole file in memory (308 MB for 230 MB). Recovering a 40 MB
+    file must peak at a few chunks, not the file (tracemalloc counts every Python allocation)."""
+    recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="big", chunk_size_bytes=1024 * 1024,
+                                           min_free_disk_bytes=0, resume_free_disk_bytes=0))
+    payload = bytes(range(256)) * 2048  # 512 kB
+    for i in range(80):
+        recorder.write(topics.DEPTH_IMAGE, payload, T0_NS + i * 33_000_000, T0_NS + i * 33_000_000)
+    recorder.close()
+    file = tmp_path / "big" / "big_0.mcap"
+    size = file.stat().st_size
+    with open(file, "r+b") as stream:
+        stream.truncate(size - 100)  # the footer and a part of the summary are gone; every chunk is whole
+    assert not has_summary(file) and size > 40 * 10**6
+    tracemalloc.start()
+    try:
+        (item,) = recover(file).files
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert item.message_count == 80
+    assert peak < size / 5, f"recover peaked at {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"
+
+
+def test_a_pause_written_before_a_crash_survives_recover(tmp_path):
+    """The recorder writes metadata.yaml when a pause starts and at every sync while it lasts, so a SIGKILL
+    loses neither the pause nor its counts (beyond the last sync)."""
+    free = shutil.disk_usage(tmp_path).free
+    recorder = McapRecorder(RecorderConfig(output_dir=tmp_path / "live", capture_name="cap", chunk_size_bytes=30_000,
+                                           min_free_disk_bytes=free * 2, resume_free_disk_bytes=free * 2,
+                                           hard_floor_free_disk_bytes=0))
+    for log_time, topic, cdr, stamp in planned_messages(CapturePlan(seconds=0.6)):
+        recorder.write(topic, cdr, log_time, stamp)
+    recorder.sync()
+    crashed = tmp_path / "crashed"
+    shutil.copytree(tmp_path / "live" / "cap", crashed)  # what a SIGKILL now leaves on disk
+    recorder.close()
+    with pytest.raises(ValueError, match="recover"):  # metadata.yaml lists the unfinished file: info says so
+        capture_info(crashed)
+    recover(crashed)
+    (pause,) = capture_info(crashed).image_pauses
+    assert pause.to_dict() == recorder.stats().image_pauses[0].to_dict()

@@ -159,9 +159,17 @@ def live_command(args: Sequence[str]) -> int:
           f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "
           f"messages: {stream.received_live} live, {stream.received_backfill} backfilled)")
     if not result.complete:
-        print(f"rag3dsg live: the stream was incomplete: {stream.lost_messages} messages lost"
-              f"{', no end-of-capture announcement' if stream.ended_without_announcement else ''} (see stream.json)",
-              file=sys.stderr)
+        problems = [f"{stream.lost_messages} messages lost"] if stream.lost else []
+        if stream.ended_without_announcement or stream.end_message_count is None:
+            problems.append("no end-of-capture announcement")
+        elif stream.end_verified is False:
+            problems.append("what arrived does not match the agent's end (count, topics or digest)")
+        if stream.conflicts:
+            problems.append(f"{stream.conflicts} messages arrived in two different versions (another peer publishes as the robot)")
+        if stream.beyond_end:
+            problems.append(f"{stream.beyond_end} messages came after the announced end")
+        print(f"rag3dsg live: the stream was incomplete: {'; '.join(problems) or 'see stream.json'} (see stream.json; "
+              "the robot's files are the record: `rag3dsg build` them)", file=sys.stderr)
         return 1
     return 0
 

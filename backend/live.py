@@ -65,8 +65,8 @@ class LiveResult:
 
     @property
     def complete(self) -> bool:
-        """Every message of the capture arrived (nothing given up, and the agent announced the end)."""
-        return not self.stream.lost and not self.stream.ended_without_announcement
+        """The run holds exactly the capture the agent announced (LiveSourceStats.complete)."""
+        return self.stream.complete
 
 
 class _Keep(MessageSource):
@@ -159,12 +159,17 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
         source.close()
         recorder.close()
     stream = source.snapshot()
-    summary = {"robot": config.source.robot, "complete": not stream.lost and not stream.ended_without_announcement,
+    summary = {"robot": config.source.robot, "complete": stream.complete,
                "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
                "skipped_low_disk": recorder.stats().skipped_low_disk, **asdict(stream)}
     (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     if stream.lost:
         log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,
+                  out / "stream.json")
+    if not stream.complete:
+        log.error("robot %s: the run is not the complete capture (lost %d, conflicts %d, past the end %d, end %s); "
+                  "the agent's files are the record (see %s)", config.source.robot, stream.lost_messages, stream.conflicts,
+                  stream.beyond_end, {True: "verified", False: "not matched", None: "not received"}[stream.end_verified],
                   out / "stream.json")
     return LiveResult(result, stream, capture, kept.written)
 

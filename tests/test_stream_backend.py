@@ -21,7 +21,7 @@ from edge_agent.sinks.capture_info import capture_files
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig, RecorderListener
 from shared import messages, topics
 from shared.camera import CameraIntrinsics
-from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
+from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
 from shared.topics import topic_by_name, zenoh_key
 from shared.sim.pipeline import SimConfig
 from shared.zenoh_session import ZenohConfig, open_session
@@ -90,9 +90,15 @@ class AgentDouble:
             if m.seq not in skip:
                 self.publishers[m.topic].put(m.data, attachment=StreamAttachment(m.seq, m.log_time_ns).to_bytes())
 
+    def capture_end(self) -> CaptureEnd:
+        digest = CaptureDigest()
+        for m in self.messages:
+            digest.add(m.seq, m.topic, m.log_time_ns, m.data)
+        return digest.end(0)
+
     def end(self) -> None:
         self.ended = True
-        self.session.put(end_of_capture_key(ROBOT), CaptureEnd(len(self.messages)).to_bytes())
+        self.session.put(end_of_capture_key(ROBOT), self.capture_end().to_bytes())
 
     def _answer_backfill(self, query) -> None:
         request = BackfillRequest.from_parameters(str(query.parameters))
@@ -103,7 +109,7 @@ class AgentDouble:
 
     def _answer_end(self, query) -> None:
         if self.ended:
-            query.reply(end_of_capture_key(ROBOT), CaptureEnd(len(self.messages)).to_bytes())
+            query.reply(end_of_capture_key(ROBOT), self.capture_end().to_bytes())
         else:
             query.reply_err("still recording")
 

@@ -16,7 +16,7 @@ from edge_agent.sinks.backfill import BackfillConfig
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamConfig
 from shared import topics
-from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
+from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
 from shared.topics import parse_zenoh_key, robot_key_expr, topic_by_name
 from shared.zenoh_session import ZenohConfig, open_session
 from tests.mcap_util import CapturePlan, planned_messages
@@ -90,6 +90,14 @@ def file_messages(capture_dir: Path) -> list[tuple[int, str, bytes, int]]:
     return out
 
 
+def files_end(messages, capture_id: int) -> CaptureEnd:
+    """The end a capture of exactly these (seq, topic, cdr, log time) messages announces."""
+    digest = CaptureDigest()
+    for seq, topic, cdr, log_time in messages:
+        digest.add(seq, topic, log_time, cdr)
+    return digest.end(capture_id)
+
+
 def written_list(plan_messages) -> list[tuple[int, str, bytes, int]]:
     return [(seq, topic.name, cdr, log_time) for seq, (log_time, topic, cdr, _) in enumerate(plan_messages)]
 
@@ -131,7 +139,8 @@ def test_the_stream_carries_the_files_bytes_and_order_with_image_qos_below_the_r
         assert not errors and {m[0]: m for m in refilled}.keys() >= set(missing)
         assert all(on_disk[m[0]] == m for m in refilled)
     stats = streamer.finish()  # stops serving backfill
-    assert ends == [CaptureEnd(len(plan), streamer.store.capture_id)]
+    assert ends == [files_end(on_disk, streamer.store.capture_id)]  # count, per-topic counts and digest of the files
+    assert ends[0].message_count == len(plan)
     assert collector.capture_ids == {streamer.store.capture_id}  # one capture, one id on every message
     assert stats.published_total == len(plan) and stats.dropped_total == 0 and stats.end_published
     for name, qos in collector.qos.items():
@@ -204,7 +213,7 @@ def test_backfill_returns_exactly_the_stored_messages_while_recording_and_after(
     after, _ = query_backfill(session, BackfillRequest(first_seq=0, last_seq=len(written) - 1))
     assert after == file_messages(recorder.capture_dir) == written
     end = list(session.get(end_of_capture_key(ROBOT), timeout=5.0))
-    assert [CaptureEnd.from_bytes(r.ok.payload.to_bytes()) for r in end] == [CaptureEnd(len(written), streamer.store.capture_id)]
+    assert [CaptureEnd.from_bytes(r.ok.payload.to_bytes()) for r in end] == [files_end(written, streamer.store.capture_id)]
     assert streamer.finish().backfill.queries == 6
 
 
@@ -238,25 +247,27 @@ def test_a_query_that_only_accepts_replies_on_its_own_key_is_told_how_to_ask(bac
 
 
 # presence, linger ---------------------------------------------------------------------------
-def test_the_liveliness_token_comes_and_goes_with_the_agent_after_its_linger(backend, tmp_path):
+def test_the_liveliness_token_comes_and_goes_with_the_agent_after_its_linger_which_queries_do_not_extend(backend, tmp_path):
     session, port = backend
     events: list[tuple[str, zenoh.SampleKind]] = []
     watcher = session.liveliness().declare_subscriber("rag3dsg/*/@alive", lambda s: events.append((str(s.key_expr), s.kind)),
                                                      history=True)
     recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="cap"))
-    streamer = EdgeStreamer(ROBOT, stream_config(port, backfill=BackfillConfig(linger_s=0.6))).attach(recorder).start()
+    streamer = EdgeStreamer(ROBOT, stream_config(port, backfill=BackfillConfig(linger_s=1.0))).attach(recorder).start()
     assert wait_until(lambda: events == [(liveliness_key(ROBOT), zenoh.SampleKind.PUT)])
     record(recorder, planned_messages(CapturePlan(seconds=0.2)))
     recorder.close()
     finisher = threading.Thread(target=streamer.finish)
     finisher.start()
-    time.sleep(0.3)
-    got, _ = query_backfill(session, "first_seq=0;last_seq=0")  # served during the linger, which starts again
-    assert len(got) == 1
-    time.sleep(0.4)
-    assert finisher.is_alive() and len(events) == 1
-    finisher.join(timeout=5.0)
-    assert not finisher.is_alive()
+    served = 0
+    deadline = time.monotonic() + 10.0  # a querier that never stops asking (it used to restart the linger each time)
+    while finisher.is_alive() and time.monotonic() < deadline:
+        got, _ = query_backfill(session, "first_seq=0;last_seq=0", timeout=1.0)
+        served += len(got)
+        time.sleep(0.05)
+    assert served >= 1 and len(events) >= 1  # served during the linger
+    finisher.join(timeout=1.0)
+    assert not finisher.is_alive()  # and the linger ended anyway
     assert wait_until(lambda: events[-1:] == [(liveliness_key(ROBOT), zenoh.SampleKind.DELETE)])
     watcher.undeclare()
 

@@ -15,6 +15,13 @@ as missing, and fetched by backfill once the consumer has caught up; the agent h
 The stream ends when the agent's CaptureEnd has arrived (put, or answered to a query on the end
 key once the stream goes quiet) and every message before it has been delivered or given up; or,
 without an announcement, when the robot has been gone and silent for `end_of_stream_timeout_s`.
+
+Trust (shared/stream.py): with `key_file`, samples and ends whose tag does not verify are dropped
+and counted (`unauthenticated`). Either way the source follows one capture id, ignores an end
+that fewer messages than already seen contradict, keeps a fingerprint of every kept message so
+a second, different copy of a sequence number is a `conflict`, counts messages past the end, and
+at the end compares count, per-topic counts and digest with the agent's: `stats.complete` holds
+only when all of it agrees.
 """
 
 from __future__ import annotations
@@ -23,134 +30,19 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
+from backend.ingest.capture_check import CaptureCheck
+from backend.ingest.live_config import LiveSourceConfig, LiveSourceStats, LostRange  # noqa: F401 (LostRange: re-exported)
 from backend.ingest.sources import MessageSource, RawMessage
-from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key
-from shared.topics import parse_zenoh_key, robot_key_expr, validate_robot_name
-from shared.zenoh_session import ZenohConfig, open_session
+from shared.stream import (BackfillRequest, CaptureEnd, StreamAttachment, UnauthenticatedError, backfill_key,
+                           end_of_capture_key, liveliness_key, load_stream_key)
+from shared.topics import parse_zenoh_key, robot_key_expr
+from shared.zenoh_session import open_session
 
 log = logging.getLogger(__name__)
 
 _TICK_S = 0.05
-
-
-@dataclass
-class LiveSourceConfig:
-    """Which robot to follow over Zenoh, and how hard to try for every message."""
-
-    robot: str = "scout"
-    """Robot name: its chunk in the Zenoh keys (rag3dsg/<robot>/...), as the agent's stream.robot."""
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    """How to reach the robot: peer mode on the LAN, or client mode through a router; TLS and
-    access control go in zenoh.extra_json5 (e.g. "transport/link/tls/root_ca_certificate")."""
-    from_start: bool = True
-    """Deliver the capture from its first message (backfilling what was sent before this source
-    started); False: from the first message received."""
-    reorder_window_s: float = 0.3
-    """How long a missing sequence number may be late (images travel at a lower priority, so
-    messages overtake them) before it is a gap and backfill asks for it, seconds."""
-    max_buffer_bytes: int = 256 * 1024 * 1024
-    """Bytes of messages held waiting for a gap to fill or for the consumer; beyond it new live
-    messages are left to backfill (from the agent's disk) instead of held in memory."""
-    backfill_batch_messages: int = 200
-    """Most messages asked for in one backfill query (a long gap is fetched in several)."""
-    backfill_query_timeout_s: float = 10.0
-    """How long one backfill query may take to deliver its replies, seconds."""
-    backfill_retry_initial_s: float = 0.25
-    """Wait before asking again for a gap a query did not fill, seconds (doubled per try)."""
-    backfill_retry_max_s: float = 4.0
-    """Longest wait between tries for one gap, seconds."""
-    gap_give_up_s: float = 30.0
-    """A gap is given up (and reported) after this many seconds open while the robot was reachable."""
-    end_query_interval_s: float = 1.0
-    """With no data for this long and no end announced yet, ask the agent whether the capture
-    ended (in case its announcement was missed), seconds; also the interval between such asks."""
-    end_of_stream_timeout_s: float = 60.0
-    """Without an end announcement, end the stream once the robot has been gone and silent this long, seconds."""
-    start_timeout_s: float = 0.0
-    """Raise TimeoutError when nothing arrives from the robot within this many seconds; 0 = wait forever."""
-
-    def validate(self) -> None:
-        owner = type(self).__name__
-        validate_robot_name(self.robot)
-        for name in ("reorder_window_s", "backfill_retry_initial_s", "start_timeout_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{owner}.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
-        for name in ("backfill_query_timeout_s", "backfill_retry_max_s", "gap_give_up_s", "end_query_interval_s",
-                     "end_of_stream_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{owner}.{name} must be > 0 seconds, got {getattr(self, name)!r}")
-        for name in ("max_buffer_bytes", "backfill_batch_messages"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
-
-
-@dataclass
-class LostRange:
-    """Messages the source gave up on (reported, then skipped)."""
-
-    first_seq: int
-    """First sequence number lost."""
-    last_seq: int
-    """Last one (inclusive)."""
-    reason: str
-    """Why: the agent did not have them in time, or the robot went away."""
-
-    @property
-    def count(self) -> int:
-        return self.last_seq - self.first_seq + 1
-
-
-@dataclass
-class LiveSourceStats:
-    """What the stream did so far (a snapshot: `ZenohLiveSource.snapshot()`)."""
-
-    received_live: int = 0
-    """Messages kept from the live subscription."""
-    received_backfill: int = 0
-    """Messages kept from backfill replies."""
-    duplicates: int = 0
-    """Messages that arrived again (already held or delivered) and were ignored."""
-    deferred: int = 0
-    """Live messages not held because the buffer was full (fetched later by backfill)."""
-    delivered: int = 0
-    """Messages handed to the consumer, in sequence order."""
-    gaps: int = 0
-    """Runs of missing sequence numbers noticed (most are reordering and fill within reorder_window_s)."""
-    pending: int = 0
-    """Sequence numbers missing now (awaited live or from backfill)."""
-    buffered: int = 0
-    """Messages held now, waiting for a lower one."""
-    backfill_queries: int = 0
-    """Backfill queries sent."""
-    backfill_errors: int = 0
-    """Error replies to backfill queries."""
-    bad_samples: int = 0
-    """Samples that could not be read (bad key, missing or malformed attachment)."""
-    capture_id: int | None = None
-    """The capture being followed: the id its first message or end carried."""
-    other_capture: int = 0
-    """Messages and ends of another capture of the robot (a restarted agent), ignored."""
-    last_error: str = ""
-    """The latest such problem, for the log."""
-    lost: list[LostRange] = field(default_factory=list)
-    """Ranges given up, in order."""
-    robot_present: bool = False
-    """The robot's liveliness token is seen now."""
-    robot_arrivals: int = 0
-    """Times the token appeared."""
-    robot_departures: int = 0
-    """Times it disappeared (a link cut, or the agent stopping)."""
-    end_message_count: int | None = None
-    """The capture's message count from the agent's end announcement; None until it comes."""
-    ended_without_announcement: bool = False
-    """The stream ended because the robot stayed gone, not because the agent said so."""
-
-    @property
-    def lost_messages(self) -> int:
-        return sum(r.count for r in self.lost)
 
 
 @dataclass
@@ -180,6 +72,9 @@ class ZenohLiveSource(MessageSource):
         self._buffer_bytes = 0
         self._next_seq: int | None = 0 if config.from_start else None
         self._capture_id: int | None = None
+        self._key = load_stream_key(config.key_file) if config.key_file else None
+        self._end: CaptureEnd | None = None
+        self._check = CaptureCheck()
         self._highest = -1  # highest sequence number known to exist
         self._gaps: list[_Gap] = []
         self._last_sample = 0.0
@@ -264,13 +159,28 @@ class ZenohLiveSource(MessageSource):
         end = self._stats.end_message_count
         if message is None:
             if (end is not None and self._next_seq >= end) or (self._stats.ended_without_announcement and not self._buffer):
-                self._finished = True
+                self._finish()
             return None
+        self._check.deliver(message)
         self._buffer_bytes -= len(message.data)
         self._next_seq += 1
         self._stats.delivered += 1
         self._stats.buffered = len(self._buffer)
         return message
+
+    def _finish(self) -> None:
+        """Everything before the end was delivered or given up: check it against the end. Lock held."""
+        if self._finished:
+            return
+        self._finished = True
+        end = self._end
+        if end is None:
+            self._stats.end_verified = False
+            return
+        problem = self._check.mismatch(end)
+        self._stats.end_verified = not problem
+        if problem:
+            log.error("robot %s: the stream does not match the capture the agent announced: %s", self.config.robot, problem)
 
     # arrivals (Zenoh threads) --------------------------------------------------------------
     def _on_sample(self, sample) -> None:
@@ -284,6 +194,11 @@ class ZenohLiveSource(MessageSource):
             if sample.attachment is None:
                 raise ValueError(f"{sample.key_expr} came without a stream attachment")
             attachment = StreamAttachment.from_bytes(sample.attachment.to_bytes())
+            payload = sample.payload.to_bytes()
+            attachment.verify(self._key, topic, payload)
+        except UnauthenticatedError as error:
+            self._unauthenticated(str(error))
+            return None
         except ValueError as error:
             with self._cond:
                 self._stats.bad_samples += 1
@@ -292,7 +207,27 @@ class ZenohLiveSource(MessageSource):
             return None
         if not self._same_capture(attachment.capture_id):
             return None
-        return RawMessage(attachment.seq, topic, attachment.log_time_ns, sample.payload.to_bytes())
+        return RawMessage(attachment.seq, topic, attachment.log_time_ns, payload)
+
+    def _unauthenticated(self, what: str) -> None:
+        with self._cond:
+            self._stats.unauthenticated += 1
+            self._stats.last_error = what
+            count = self._stats.unauthenticated
+        if count in (1, 10) or count % 1000 == 0:
+            log.error("robot %s: %d messages not signed with the stream key ignored (latest: %s); is the agent's "
+                      "stream.key_file the same key as this --source.key-file?", self.config.robot, count, what)
+
+    def _repeat(self, message: RawMessage) -> None:
+        """`message.seq` was kept before: an identical copy is a duplicate, another is a conflict. Lock held."""
+        if not self._check.conflicts_with_kept(message):
+            self._stats.duplicates += 1
+            return
+        self._stats.conflicts += 1
+        if self._stats.conflicts in (1, 10) or self._stats.conflicts % 1000 == 0:
+            log.error("robot %s: seq %d (%s) arrived twice with different contents (%d such conflicts): another "
+                      "peer is publishing as this robot; the run will not be complete (use a stream key)",
+                      self.config.robot, message.seq, message.topic, self._stats.conflicts)
 
     def _same_capture(self, capture_id: int) -> bool:
         """Follow the first capture seen; a restarted agent's new capture (its sequence numbers
@@ -317,9 +252,14 @@ class ZenohLiveSource(MessageSource):
             if self._next_seq is None:
                 self._next_seq = seq
             end = stats.end_message_count
-            if seq < self._next_seq or seq in self._buffer or (end is not None and seq >= end) \
-                    or any(r.first_seq <= seq <= r.last_seq for r in stats.lost):
-                stats.duplicates += 1
+            if end is not None and seq >= end:
+                stats.beyond_end += 1
+                if stats.beyond_end == 1:
+                    log.error("robot %s: seq %d arrived after an end announced at %d messages: the end was wrong",
+                              self.config.robot, seq, end)
+                return
+            if seq < self._next_seq or seq in self._buffer or any(r.first_seq <= seq <= r.last_seq for r in stats.lost):
+                self._repeat(message)
                 return
             full = self._buffer_bytes >= self.config.max_buffer_bytes
             defer = live and full and not (self._gaps and self._gaps[0].first <= seq <= self._gaps[0].last)
@@ -335,6 +275,7 @@ class ZenohLiveSource(MessageSource):
                 stats.deferred += 1  # the agent has it on disk: backfill fetches it when there is room
                 return
             self._buffer[seq] = message
+            self._check.keep(message)
             self._buffer_bytes += len(message.data)
             if live:
                 stats.received_live += 1
@@ -373,7 +314,9 @@ class ZenohLiveSource(MessageSource):
 
     def _on_end_sample(self, sample) -> None:
         try:
-            self._set_end(CaptureEnd.from_bytes(sample.payload.to_bytes()))
+            self._set_end(CaptureEnd.from_bytes(sample.payload.to_bytes(), self._key))
+        except UnauthenticatedError as error:
+            self._unauthenticated(str(error))
         except ValueError as error:
             with self._cond:
                 self._stats.bad_samples += 1
@@ -384,7 +327,15 @@ class ZenohLiveSource(MessageSource):
             return
         with self._cond:
             if self._stats.end_message_count is not None:
+                if end != self._end:
+                    self._stats.rejected_ends += 1
                 return
+            if end.message_count <= self._highest:
+                self._stats.rejected_ends += 1
+                log.error("robot %s: ignored an end at %d messages: seq %d was already received", self.config.robot,
+                          end.message_count, self._highest)
+                return
+            self._end = end
             self._stats.end_message_count = end.message_count
             if self._next_seq is None:
                 self._next_seq = end.message_count  # nothing was received: nothing to deliver

@@ -288,5 +288,16 @@ stream:
   backfill:
     # Recent messages kept in memory besides the unflushed ones (bytes of CDR); older ones are read from disk.
     memory_tail_bytes: 67108864
-    # After the recording closes, keep answering backfill this long (seconds), counted again from each query.
+    # After the recording closes, keep answering backfill this long (seconds, from the close; queries do not extend it).
     linger_s: 5.0
+    # Most messages one backfill query is answered with; the reply then ends with an error reply saying where to ask again.
+    max_query_messages: 2000
+    # Most CDR bytes one backfill query is answered with (at least one message is always sent).
+    max_query_bytes: 67108864
+    # Backfill queries waiting to be answered; beyond it the widest waiting range gets a 'busy' error reply. Narrow ranges go first.
+    max_pending_queries: 4
+    # Nice increment of the thread that answers backfill (Linux), so recording and live streaming get the CPU first.
+    worker_niceness: 10
+  # The robot's stream key: every message and the end are signed with it; the backend's --source.key-file must be the same file.
+  # Make it once: python -c "import secrets; print(secrets.token_hex(32))" > /etc/rag3dsg/stream.key; chmod 600 it.
+  key_file: /etc/rag3dsg/stream.key

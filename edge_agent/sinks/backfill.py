@@ -14,20 +14,15 @@ of where every message lives, so a query reads only the part of the capture it a
   always kept, since no file holds it yet; beyond those, the most recent messages are kept up
   to `memory_tail_bytes`, so the usual short dropout is answered without reading the disk.
 
-`BackfillServer` declares the queryable on `backfill_key(robot)` and answers in a thread of its
-own (never in Zenoh's callback, so a long answer delays no other traffic): one reply per stored
-message in the range, in sequence order, on the topic's data key with its CDR payload and its
-`StreamAttachment`. Bad parameters, or a query that does not accept replies on other keys, get
-an error reply that says what is wrong. It also answers `end_of_capture_key(robot)`.
+The store also runs the capture's digest (`CaptureDigest`) over every message, for its end.
+`BackfillServer` (edge_agent/sinks/backfill_server.py) answers the queries from it.
 """
 
 from __future__ import annotations
 
 import io
 import logging
-import queue
 import threading
-import time
 from array import array
 from collections import deque
 from dataclasses import dataclass
@@ -39,8 +34,8 @@ from mcap.records import DataEnd, Message
 from mcap.stream_reader import StreamReader
 
 from edge_agent.sinks.mcap_recorder import RecorderListener
-from shared.stream import BackfillRequest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, new_capture_id
-from shared.topics import Topic, zenoh_key
+from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, new_capture_id
+from shared.topics import Topic
 
 log = logging.getLogger(__name__)
 
@@ -52,11 +47,25 @@ class BackfillConfig:
     memory_tail_bytes: int = 64 * 1024 * 1024
     """Recent messages kept in memory besides the unflushed ones (bytes of CDR); older ones are read from disk."""
     linger_s: float = 5.0
-    """After the recording closes, keep answering backfill this long (seconds), counted again from each query."""
+    """After the recording closes, keep answering backfill this long (seconds, from the close; queries do not extend it)."""
+    max_query_messages: int = 2000
+    """Most messages one backfill query is answered with; the reply then ends with an error reply
+    saying where to ask again (the backend asks for 200 at a time)."""
+    max_query_bytes: int = 64 * 1024 * 1024
+    """Most CDR bytes one backfill query is answered with (at least one message is always sent)."""
+    max_pending_queries: int = 4
+    """Backfill queries waiting to be answered; beyond it the widest waiting range (or the new one,
+    if it is no narrower) gets a 'busy' error reply at once. Narrow ranges are answered first."""
+    worker_niceness: int = 10
+    """Nice increment of the thread that answers backfill (Linux), so recording and live streaming
+    get the CPU first; 0 leaves it at the agent's priority."""
 
     def validate(self) -> None:
-        if isinstance(self.memory_tail_bytes, bool) or not isinstance(self.memory_tail_bytes, int) or self.memory_tail_bytes < 0:
-            raise ValueError(f"BackfillConfig.memory_tail_bytes must be an integer >= 0, got {self.memory_tail_bytes!r}")
+        for name, low in (("memory_tail_bytes", 0), ("max_query_messages", 1), ("max_query_bytes", 1),
+                          ("max_pending_queries", 1), ("worker_niceness", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"BackfillConfig.{name} must be an integer >= {low}, got {value!r}")
         if not self.linger_s >= 0:
             raise ValueError(f"BackfillConfig.linger_s must be >= 0 seconds, got {self.linger_s!r}")
 
@@ -114,6 +123,8 @@ class BackfillStore(RecorderListener):
         self._unflushed_codes = bytearray()
         self._unflushed_log_ns: array = array("q")
         self._closed_count: Optional[int] = None
+        self._digest = CaptureDigest()
+        self._end: Optional[CaptureEnd] = None
 
     # recorder side (writer thread) ------------------------------------------------------
     def on_message(self, seq: int, topic: Topic, cdr: bytes, log_time_ns: int, publish_time_ns: int) -> None:
@@ -127,6 +138,7 @@ class BackfillStore(RecorderListener):
                 code = self._codes[topic.name] = len(self._topics)
                 self._topics.append(topic)
             self._next_seq += 1
+            self._digest.add(seq, topic.name, log_time_ns, cdr)
             self._unflushed_codes.append(code)
             self._unflushed_log_ns.append(log_time_ns)
             self._memory.append(StoredMessage(seq, topic, cdr, log_time_ns))
@@ -150,7 +162,10 @@ class BackfillStore(RecorderListener):
 
     def on_closed(self, message_count: int) -> None:
         with self._lock:
+            if message_count != self._digest.count:
+                raise BackfillError(f"recorder closed with {message_count} messages; the store saw {self._digest.count}")
             self._closed_count = message_count
+            self._end = self._digest.end(self.capture_id)
 
     def _evict_locked(self) -> None:
         memory = self._memory
@@ -166,9 +181,9 @@ class BackfillStore(RecorderListener):
 
     @property
     def capture_end(self) -> Optional[CaptureEnd]:
-        """The capture's end once the recording closed, else None."""
+        """The capture's end (count, digest, topic counts) once the recording closed, else None."""
         with self._lock:
-            return None if self._closed_count is None else CaptureEnd(self._closed_count, self.capture_id)
+            return self._end
 
     def memory_usage(self) -> tuple[int, int]:
         """(messages, CDR bytes) held in memory now."""
@@ -239,93 +254,3 @@ class BackfillStore(RecorderListener):
         if index != len(segment.topic_codes):
             raise BackfillError(f"{segment.path} bytes {segment.start_offset}..{segment.end_offset} hold {index} "
                                 f"messages; the recorder wrote {len(segment.topic_codes)} there")
-
-
-@dataclass
-class BackfillServerStats:
-    """What the queryables have answered."""
-
-    queries: int = 0
-    """Backfill queries answered with data (possibly none)."""
-    messages: int = 0
-    """Messages sent in backfill replies."""
-    bad_queries: int = 0
-    """Queries answered with an error reply (bad parameters, replies restricted to the query's key)."""
-    failures: int = 0
-    """Queries whose answer broke off (store or Zenoh error)."""
-
-
-class BackfillServer:
-    """The backfill and end-of-capture queryables of one robot, answered by one worker thread."""
-
-    def __init__(self, session, robot: str, store: BackfillStore) -> None:
-        self.robot = robot
-        self.store = store
-        self.stats = BackfillServerStats()
-        self._backfill_key = backfill_key(robot)
-        self._end_key = end_of_capture_key(robot)
-        self._queries: queue.Queue = queue.Queue()
-        self._last_query = time.monotonic()
-        # Zenoh's callback only hands the query over: answering may read the disk for seconds.
-        self._queryables = [session.declare_queryable(key, self._queries.put) for key in (self._backfill_key, self._end_key)]
-        self._thread = threading.Thread(target=self._serve, name=f"backfill {robot}", daemon=True)
-        self._thread.start()
-
-    @property
-    def seconds_since_last_query(self) -> float:
-        return time.monotonic() - self._last_query
-
-    def close(self) -> None:
-        """Stop answering; queries already received are answered first."""
-        for queryable in self._queryables:
-            try:
-                queryable.undeclare()
-            except Exception:  # the session may already be closed
-                pass
-        self._queries.put(None)
-        self._thread.join(timeout=30.0)
-        if self._thread.is_alive():
-            log.error("backfill worker still busy after 30 s; leaving it to finish in the background")
-
-    def _serve(self) -> None:
-        while True:
-            query = self._queries.get()
-            if query is None:
-                return
-            self._last_query = time.monotonic()
-            try:
-                with query:
-                    self._answer(query)
-            except Exception:
-                self.stats.failures += 1
-                log.exception("answering %s failed", query.selector)
-            self._last_query = time.monotonic()
-
-    def _answer(self, query) -> None:
-        import zenoh
-
-        key = str(query.key_expr)
-        if key == self._end_key:
-            end = self.store.capture_end
-            if end is None:
-                query.reply_err(f"{self.robot} is still recording: {self.store.message_count} messages so far")
-            else:
-                query.reply(self._end_key, end.to_bytes())
-            return
-        if query.accepts_replies() != zenoh.ReplyKeyExpr.ANY:
-            self.stats.bad_queries += 1
-            query.reply_err(f"backfill replies come on each topic's data key, not on {self._backfill_key}: query with "
-                            "accept_replies=ReplyKeyExpr.ANY (and consolidation=ConsolidationMode.NONE)")
-            return
-        try:
-            request = BackfillRequest.from_parameters(str(query.parameters))
-        except (ValueError, KeyError) as error:
-            self.stats.bad_queries += 1
-            message = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
-            query.reply_err(f"bad backfill request {str(query.parameters)!r}: {message}")
-            return
-        self.stats.queries += 1
-        for message in self.store.messages(request):
-            query.reply(zenoh_key(self.robot, message.topic), message.cdr,
-                        attachment=StreamAttachment(message.seq, message.log_time_ns, self.store.capture_id).to_bytes())
-            self.stats.messages += 1

@@ -4,7 +4,8 @@
 the recorder writes it gets the capture sequence number and the exact CDR bytes, hands them to
 the backfill store (edge_agent/sinks/backfill.py) and to a queue, and returns: a streamer
 thread publishes from the queue, one Zenoh publisher per topic on `zenoh_key(robot, topic)`,
-with `StreamAttachment(seq, log_time_ns)`. The recorder never waits for the network.
+with `StreamAttachment(seq, log_time_ns, capture id, tag)`, the tag signed with the robot's
+stream key (`StreamConfig.key_file`). The recorder never waits for the network.
 
 Quality of service per topic (`Topic.delivery`):
 - droppable (images): congestion control DROP, best effort, priority `image_priority` (below the
@@ -21,8 +22,9 @@ gap and asks for exactly those messages; drops are counted per topic for /agent/
 
 Presence and end. While the streamer runs it holds a liveliness token on `liveliness_key(robot)`.
 When the recording closes it publishes `CaptureEnd` on `end_of_capture_key(robot)` after every
-queued message, keeps answering backfill for `backfill.linger_s` (counted again from each query),
-then withdraws the token and closes the session.
+queued message (the capture's count, digest and messages per topic, signed), keeps answering
+backfill until `backfill.linger_s` after the close (no query extends it, and the answer in
+progress stops there), then withdraws the token and closes the session.
 
 No router. In client mode Zenoh refuses to open a session while the router is unreachable; the
 streamer then keeps recording into the backfill store and retries every `connect_retry_s`, and
@@ -39,9 +41,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
-from edge_agent.sinks.backfill import BackfillConfig, BackfillServer, BackfillServerStats, BackfillStore
+from edge_agent.sinks.backfill import BackfillConfig, BackfillStore
+from edge_agent.sinks.backfill_server import BackfillServer, BackfillServerStats
 from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderListener
-from shared.stream import CaptureEnd, StreamAttachment, end_of_capture_key, liveliness_key
+from shared.stream import CaptureEnd, StreamAttachment, end_of_capture_key, liveliness_key, load_stream_key
 from shared.topics import ALL_TOPICS, Topic, validate_robot_name, zenoh_key
 from shared.zenoh_session import ZenohConfig, open_session
 
@@ -72,6 +75,10 @@ class StreamConfig:
     """Seconds between attempts to open the Zenoh session while it cannot be opened (client mode, router down)."""
     backfill: BackfillConfig = field(default_factory=BackfillConfig)
     """What the agent keeps in memory for backfill and how long it keeps serving after the recording."""
+    key_file: str = ""
+    """The robot's stream key (shared/stream.py `load_stream_key`): every message and the end are
+    tagged with it, and a backend holding the same key drops anything else. Empty: untagged, and
+    any peer on the network can inject into the stream (the backend then only detects it)."""
 
     def validate(self) -> None:
         for name in ("image_priority", "reliable_priority"):
@@ -86,6 +93,8 @@ class StreamConfig:
             if not getattr(self, name) >= 0:
                 raise ValueError(f"StreamConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
         self.backfill.validate()
+        if self.enabled and self.key_file:
+            load_stream_key(self.key_file)  # a missing or short key fails at start, not at the first message
 
 
 @dataclass
@@ -132,6 +141,10 @@ class EdgeStreamer(RecorderListener):
         self.config = config or StreamConfig()
         self.config.validate()
         self.store = BackfillStore(self.config.backfill)
+        self._key = load_stream_key(self.config.key_file) if self.config.key_file else None
+        if self._key is None:
+            log.warning("stream.key_file is not set: the stream of %s is not signed, so any peer on the network "
+                        "can inject messages into it (see deploy/README.md)", self.robot)
         self._cond = threading.Condition()
         self._queue: deque[_Outgoing] = deque()
         self._queued_image_bytes = 0
@@ -171,8 +184,9 @@ class EdgeStreamer(RecorderListener):
         return self
 
     def finish(self, linger_s: float | None = None) -> StreamStats:
-        """After the recording closed: send what is queued, announce the end, serve backfill for the
-        linger time (counted again from each query), then close. Returns the final stats."""
+        """After the recording closed: send what is queued (at most drain_timeout_s), announce the
+        end, serve backfill until `linger` seconds after the close (queries do not extend it), then
+        close. Returns the final stats."""
         linger = self.config.backfill.linger_s if linger_s is None else linger_s
         called = time.monotonic()
         deadline = called + self.config.drain_timeout_s
@@ -185,13 +199,9 @@ class EdgeStreamer(RecorderListener):
                     break
                 self._cond.wait(remaining)
         closed_at = self._closed_at if self._closed_at is not None else called
-        while True:
-            idle = time.monotonic() - closed_at
-            if self._server is not None:
-                idle = min(idle, self._server.seconds_since_last_query)
-            if idle >= linger:
-                break
-            time.sleep(min(0.05, linger - idle))
+        remaining = closed_at + linger - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
         self.close()
         return self.stats()
 
@@ -203,7 +213,7 @@ class EdgeStreamer(RecorderListener):
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=30.0)
         if self._server is not None:
-            self._server.close()
+            self._server.close(timeout_s=max(1.0, self.config.drain_timeout_s))
             self._server = None
         for entity in [self._token, *self._publishers.values()]:
             try:
@@ -245,7 +255,7 @@ class EdgeStreamer(RecorderListener):
     def on_closed(self, message_count: int) -> None:
         self.store.on_closed(message_count)
         with self._cond:
-            self._end = CaptureEnd(message_count, self.store.capture_id)
+            self._end = self.store.capture_end
             self._closed_at = time.monotonic()
             self._cond.notify_all()
 
@@ -282,7 +292,7 @@ class EdgeStreamer(RecorderListener):
         session = open_session(self.config.zenoh)
         try:
             self._token = session.liveliness().declare_token(liveliness_key(self.robot))
-            self._server = BackfillServer(session, self.robot, self.store)
+            self._server = BackfillServer(session, self.robot, self.store, self._key)
             self._backfill_stats = self._server.stats
         except Exception:
             session.close()
@@ -325,7 +335,9 @@ class EdgeStreamer(RecorderListener):
         try:
             if publisher is None:
                 raise ConnectionError("no Zenoh session")
-            publisher.put(item.cdr, attachment=StreamAttachment(item.seq, item.log_time_ns, self.store.capture_id).to_bytes())  # type: ignore[attr-defined]
+            attachment = StreamAttachment.signed(self._key, self.store.capture_id, item.seq, item.log_time_ns,
+                                                 item.topic.name, item.cdr)
+            publisher.put(item.cdr, attachment=attachment.to_bytes())  # type: ignore[attr-defined]
         except Exception as error:
             with self._cond:
                 self._dropped[item.topic.name] = self._dropped.get(item.topic.name, 0) + 1
@@ -341,7 +353,7 @@ class EdgeStreamer(RecorderListener):
             import zenoh
 
             try:
-                self._session.put(end_of_capture_key(self.robot), self._end.to_bytes(),
+                self._session.put(end_of_capture_key(self.robot), self._end.to_bytes(self._key),
                                   congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA)
             except Exception as error:  # the backend can still ask the end queryable
                 log.warning("announcing the end of the capture failed: %s", error)

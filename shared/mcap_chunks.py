@@ -21,7 +21,7 @@ from __future__ import annotations
 import io
 import os
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import BinaryIO, Callable, Iterator, Optional
 
@@ -33,6 +33,8 @@ from mcap.stream_reader import breakup_chunk
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")
 _CHUNK_TIMES = struct.Struct("<QQ")
+_MESSAGE_INDEX_HEAD = struct.Struct("<HI")
+"""A message index's channel id and the byte length of its (log time, offset) pairs."""
 _CHUNK_HEAD = struct.Struct("<QQQII")
 """Message start and end time, uncompressed size, CRC, length of the compression name."""
 _PARSERS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
@@ -53,9 +55,22 @@ class BadChunk:
     end_ns: int
     """Log time of its last message, ns."""
     reason: str
+    offset: int = -1
+    """Byte offset of the chunk record in the file (-1: a record outside any chunk)."""
+    topics: tuple[tuple[str, int], ...] = ()
+    """(topic, messages) the chunk held, from the message indexes the writer puts after it (empty
+    when the file has none); a channel first declared in the damaged chunk is named 'channel N'."""
+
+    @property
+    def messages(self) -> int:
+        """Messages lost with the chunk, as far as its indexes tell (0 when unknown)."""
+        return sum(n for _, n in self.topics)
 
     def describe(self) -> str:
-        return f"{self.file}: a damaged chunk (log time {self.start_ns}..{self.end_ns} ns) was skipped: {self.reason}"
+        held = (" holding " + ", ".join(f"{n} {topic}" for topic, n in self.topics)) if self.topics else ""
+        where = f" at byte {self.offset}" if self.offset >= 0 else ""
+        return (f"{self.file}: a damaged chunk{where} (log time {self.start_ns}..{self.end_ns} ns){held} was skipped: "
+                f"{self.reason}")
 
 
 def _chunk(body: bytes) -> Chunk:
@@ -81,22 +96,39 @@ def iter_checked_messages(stream: BinaryIO, file: str | Path,
     size = stream.seek(0, os.SEEK_END)
     stream.seek(start)
 
-    def skipped(body: bytes, what: str, exc: BaseException) -> None:
-        if on_bad_chunk is not None:
-            times = _CHUNK_TIMES.unpack_from(body) if len(body) >= _CHUNK_TIMES.size else (0, 0)
-            on_bad_chunk(BadChunk(str(file), int(times[0]), int(times[1]), f"{what}{type(exc).__name__}: {exc}"))
+    pending: list[BadChunk] = []  # a bad chunk waits for the message indexes after it, which name its topics
+    indexed: dict[str, int] = {}
 
-    def records_of(opcode: int, body: bytes) -> list:
+    def skipped(body: bytes, what: str, exc: BaseException, offset: int = -1) -> None:
+        times = _CHUNK_TIMES.unpack_from(body) if len(body) >= _CHUNK_TIMES.size else (0, 0)
+        report()
+        pending.append(BadChunk(str(file), int(times[0]), int(times[1]), f"{what}{type(exc).__name__}: {exc}", offset))
+
+    def report() -> None:
+        if pending and on_bad_chunk is not None:
+            on_bad_chunk(replace(pending[0], topics=tuple(sorted(indexed.items()))))
+        pending.clear()
+        indexed.clear()
+
+    def count_index(body: bytes) -> None:
+        if len(body) < _MESSAGE_INDEX_HEAD.size:
+            return
+        channel_id, length = _MESSAGE_INDEX_HEAD.unpack_from(body)
+        channel = channels.get(channel_id)
+        name = channel.topic if channel is not None else f"channel {channel_id}"
+        indexed[name] = indexed.get(name, 0) + min(length, len(body) - _MESSAGE_INDEX_HEAD.size) // 16
+
+    def records_of(opcode: int, body: bytes, offset: int) -> list:
         if opcode == Opcode.CHUNK:
             try:
                 chunk = _chunk(body)
             except Exception as exc:  # the chunk's own fields are cut short or not UTF-8
-                skipped(body, "its header does not parse: ", exc)
+                skipped(body, "its header does not parse: ", exc, offset)
                 return []
             try:
                 return breakup_chunk(chunk, validate_crc=True)
             except Exception as exc:  # bad CRC, undecompressible or unparsable records: this chunk only
-                skipped(body, "", exc)
+                skipped(body, "", exc, offset)
                 return []
         try:
             if opcode == Opcode.MESSAGE:
@@ -112,18 +144,24 @@ def iter_checked_messages(stream: BinaryIO, file: str | Path,
         offset = stream.tell()
         header = stream.read(_RECORD_HEADER.size)
         if len(header) < _RECORD_HEADER.size:
+            report()
             raise DamagedMcapError(f"{file} ends at byte {offset} without the MCAP footer")
         opcode, length = _RECORD_HEADER.unpack(header)
         if length > size - offset - _RECORD_HEADER.size:
+            report()
             raise DamagedMcapError(f"{file}: the record at byte {offset} (opcode 0x{opcode:02x}) claims {length} bytes, "
                                    f"more than the {size - offset - _RECORD_HEADER.size} left in the file; the rest "
                                    "of the file cannot be read")
+        if opcode == Opcode.MESSAGE_INDEX and pending:
+            count_index(stream.read(length))
+            continue
+        report()
         if opcode in (Opcode.DATA_END, Opcode.FOOTER):  # the summary holds no message
             return
         if opcode not in (Opcode.CHUNK, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
             stream.seek(length, os.SEEK_CUR)  # indexes, attachments, metadata: not needed for the messages
             continue
-        for record in records_of(opcode, stream.read(length)):
+        for record in records_of(opcode, stream.read(length), offset):
             if isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):

@@ -103,6 +103,10 @@ def test_info_names_a_damaged_chunk_and_counts_only_the_intact_messages(tmp_path
     assert len(info.bad_chunks) == 1 and (info.bad_chunks[0].start_ns, info.bad_chunks[0].end_ns) == (start_ns, end_ns)
     assert 0 < info.message_count < sum(plan.counts.values())
     assert "DAMAGED" in format_capture_info(info) and f"{start_ns}..{end_ns}" in format_capture_info(info)
+    # The message indexes after the chunk name what it held: exactly the messages info no longer counts.
+    (bad,) = info.bad_chunks
+    assert bad.topics and bad.messages == sum(plan.counts.values()) - info.message_count
+    assert all(f"{n} {topic}" in format_capture_info(info) for topic, n in bad.topics)
 
 
 def test_info_shows_the_images_paused_for_low_disk(tmp_path, caplog):

@@ -77,6 +77,7 @@ class _Keep(MessageSource):
         self.description = source.description
         self.written = 0
         self.unknown_topics: dict[str, int] = {}
+        self.stop_reported = False
 
     def __iter__(self) -> Iterator[RawMessage]:
         for message in self.source:
@@ -90,6 +91,10 @@ class _Keep(MessageSource):
                 if self.recorder.write(topic, message.data, message.log_time_ns,
                                        stamp if stamp is not None and stamp >= 0 else message.log_time_ns):
                     self.written += 1
+                elif self.recorder.stopped_reason and not self.stop_reported:
+                    self.stop_reported = True  # the graph is still built from the stream; the agent's files are the record
+                    log.error("received capture %s stopped: %s; the build goes on from the stream, and the robot's "
+                              "files remain the complete record", self.recorder.capture_dir, self.recorder.stopped_reason)
             yield message
 
 
@@ -161,7 +166,8 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
     stream = source.snapshot()
     summary = {"robot": config.source.robot, "complete": stream.complete,
                "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
-               "skipped_low_disk": recorder.stats().skipped_low_disk, **asdict(stream)}
+               "skipped_low_disk": recorder.stats().skipped_low_disk, "kept_stopped": recorder.stopped_reason,
+               **asdict(stream)}
     (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     if stream.lost:
         log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,

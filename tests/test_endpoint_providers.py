@@ -147,8 +147,8 @@ def test_an_endpoint_that_refuses_or_fails_degrades_each_role_to_its_fallback_an
     assert merger.merge(["mug"], "mug") == INVALID_CAPTION
     answer = relation.relate(a, b)
     assert answer.relation == "none" and "endpoint error" in answer.reason
-    for provider in (captioner, judge, merger, relation):
-        assert provider.failures == {"endpoint error": 1}, provider
+    for provider, status in ((captioner, 400), (judge, 500), (merger, 400), (relation, 400)):
+        assert provider.failures == {f"endpoint error: HTTP {status}": 1}, provider
 
 
 def test_a_caption_that_is_not_a_noun_phrase_is_unusable_and_an_empty_answer_is_not_cached(server, tmp_path):

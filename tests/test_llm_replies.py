@@ -101,7 +101,7 @@ def test_a_reply_that_is_not_a_chat_completion_is_an_endpoint_error(server, body
     captioner = EndpointCaptioner(client)
     image = ImageQuery(rgb=np.zeros((4, 4, 3), np.uint8))
     server.push(body, content_type)
-    assert captioner.caption(image) == UNNAMED_CAPTION and captioner.failures == {"endpoint error": 1}
+    assert captioner.caption(image) == UNNAMED_CAPTION and captioner.failures == {"endpoint error: not a chat completion": 1}
     server.push(completion("a red chair"))
     assert captioner.caption(image) == "a red chair"
 

@@ -178,11 +178,14 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
 
     draw = random.Random(5)
     failures = [Scripted(status=500), Scripted(status=429, headers={"Retry-After": "0"}), Scripted(delay_s=1.0),
-                Scripted(content="}{ not json"), Scripted(content="")]
+                Scripted(raw_body=b"}{ not json"), Scripted(no_choices=True), Scripted(content="}{ garbage")]
+
+    failed = [0]
 
     def flaky(request):
-        if draw.random() < 0.2:
-            return failures[draw.randrange(len(failures))]
+        if draw.random() < 0.2:  # a seeded fifth of the requests, failing in each way in turn
+            failed[0] += 1
+            return failures[failed[0] % len(failures)]
         return endpoint_answer(request)
 
     monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
@@ -201,10 +204,12 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert graph["nodes"]
     kinds = {kind for counts in metrics["provider_failures"].values() for kind in counts}
-    assert "endpoint error" in kinds and kinds & {"empty answer", "unusable answer"}, metrics["provider_failures"]
+    # One retry each: a 500, 429 or timeout counts when its retry fails the same way (a seeded draw).
+    assert {"endpoint error: not a chat completion", "empty answer", "unusable answer"} <= kinds, kinds
+    assert kinds & {"endpoint error: HTTP 500", "endpoint error: HTTP 429", "endpoint error: timeout"}, kinds
     assert 0 < metrics["failed_share"] < 0.5
     for node in graph["nodes"]:
-        assert node["caption"] not in ("", "}{ not json") and not (node["caption"] == "unknown" and node["reliability"] > 0)
+        assert node["caption"] not in ("", "}{ not json", "}{ garbage") and not (node["caption"] == "unknown" and node["reliability"] > 0)
     assert "provider requests failed and fell back" in capsys.readouterr().err
 
 

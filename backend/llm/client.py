@@ -141,10 +141,19 @@ class ChatRequest:
 class ChatEndpointError(RuntimeError):
     """The endpoint failed after all retries (or refused the request); the message names endpoint, model and status."""
 
+    def __init__(self, message: str, kind: str = "invalid reply") -> None:
+        super().__init__(message)
+        self.kind = kind
+        """What went wrong, for counting: 'HTTP <status>', 'timeout', 'unreachable', 'not a chat completion',
+        'invalid reply', 'oversized answer'."""
+
 
 class OversizedAnswer(ChatEndpointError):
     """The answer passed a size limit (its HTTP body `max_response_bytes`, or its text `max_answer_chars`);
     it was not parsed, cached or returned, and it is not retried (the same question gets the same answer)."""
+
+    def __init__(self, message: str, kind: str = "oversized answer") -> None:
+        super().__init__(message, kind)
 
 
 class _UnreadBody(Exception):
@@ -373,24 +382,26 @@ class ChatClient:
                 max_tokens=self.config.max_tokens,
             )
         except openai.APIStatusError as exc:
-            detail = f"HTTP {exc.status_code}: {_short(str(exc))}"
+            detail, kind = f"HTTP {exc.status_code}: {_short(str(exc))}", f"HTTP {exc.status_code}"
         except openai.APITimeoutError:
-            detail = f"no answer within {self.config.timeout_s} s"
+            detail, kind = f"no answer within {self.config.timeout_s} s", "timeout"
         except openai.APIConnectionError as exc:
-            detail = f"connection failed: {_short(str(exc.__cause__ or exc))}"
+            detail, kind = f"connection failed: {_short(str(exc.__cause__ or exc))}", "unreachable"
         except _UnreadBody as exc:
             message = (f"{role} request to {self.config.base_url} (model {self.config.model}): {exc}; "
                        "the answer was dropped unread")
-            raise (OversizedAnswer if exc.oversized else ChatEndpointError)(self._scrub(message)) from None
+            if exc.oversized:
+                raise OversizedAnswer(self._scrub(message), "oversized answer") from None
+            raise ChatEndpointError(self._scrub(message), "invalid reply") from None
         except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:  # a body that is not JSON
             detail = f"the reply is not a chat completion ({type(exc).__name__}: {_short(str(exc), 120)})"
             raise ChatEndpointError(self._scrub(f"{role} request to {self.config.base_url} "
-                                                f"(model {self.config.model}): {detail}")) from None
+                                                f"(model {self.config.model}): {detail}"), "not a chat completion") from None
         except openai.APIError as exc:  # e.g. APIResponseValidationError
-            detail = f"{type(exc).__name__}: {_short(str(exc))}"
+            detail, kind = f"{type(exc).__name__}: {_short(str(exc))}", "invalid reply"
         message = (f"{role} request to {self.config.base_url} (model {self.config.model}) failed "
                    f"after {self.config.max_retries} retries or was refused: {detail}")
-        raise ChatEndpointError(self._scrub(message)) from None
+        raise ChatEndpointError(self._scrub(message), kind) from None
 
     def _reply_parts(self, completion: Any, role: str) -> tuple[str, int, int]:
         """The answer text and token counts of a reply, checked: the openai package builds its reply
@@ -412,7 +423,7 @@ class ChatClient:
                 problem = None if isinstance(text, str) else f"content is {type(text).__name__}"
         if problem is not None or not isinstance(text, str):
             raise ChatEndpointError(self._scrub(f"{role} request to {self.config.base_url} (model {self.config.model}): "
-                                                f"the reply is not a chat completion ({problem})"))
+                                                f"the reply is not a chat completion ({problem})"), "not a chat completion")
         usage = getattr(completion, "usage", None)
         tokens = [getattr(usage, name, 0) for name in ("prompt_tokens", "completion_tokens")]
         prompt_tokens, completion_tokens = (t if isinstance(t, int) and not isinstance(t, bool) and t >= 0 else 0

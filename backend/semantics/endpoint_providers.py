@@ -6,7 +6,8 @@ backend/llm/prompts/. They look only at pixels and text: `ImageQuery.instance` (
 ground truth) is ignored.
 
 A request that fails degrades that one answer and never the build. When the endpoint fails
-(`ChatEndpointError`: refused, unreachable or out of retries: "endpoint error"), answers more
+(`ChatEndpointError`: refused, unreachable or out of retries: "endpoint error: HTTP 500", "endpoint
+error: timeout", "endpoint error: not a chat completion", ...), answers more
 than the client's size limits (`OversizedAnswer`, never parsed: "oversized answer"), answers
 empty (no choices, no text: "empty answer"), or gives an answer that cannot be used even after
 one corrective retry ("unusable answer"), the provider falls back and counts the failure by kind
@@ -56,7 +57,8 @@ class _EndpointProvider:
         self.client = client
         self.name = client.name
         self.failures: Counter = Counter()
-        """Answers replaced by the fallback, by kind: "endpoint error", "oversized answer", "empty answer", "unusable answer"."""
+        """Answers replaced by the fallback, by kind: "endpoint error: <ChatEndpointError.kind>", "oversized answer",
+        "empty answer", "unusable answer"."""
         self._failures_lock = threading.Lock()  # objects are described from several threads at once
 
     def _count_failure(self, kind: str) -> None:
@@ -65,7 +67,7 @@ class _EndpointProvider:
 
     def _count_endpoint_failure(self, error: ChatEndpointError) -> str:
         """Count a ChatEndpointError by its kind and return the kind."""
-        kind = "oversized answer" if isinstance(error, OversizedAnswer) else "endpoint error"
+        kind = "oversized answer" if isinstance(error, OversizedAnswer) else f"endpoint error: {error.kind}"
         self._count_failure(kind)
         return kind
 

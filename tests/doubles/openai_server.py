@@ -43,6 +43,10 @@ class Scripted:
     """Send the body with Transfer-Encoding: chunked (64 KiB chunks) and no Content-Length."""
     content_encoding: Optional[str] = None
     """"gzip": send the body gzip-compressed with that Content-Encoding, whatever the client asked for."""
+    raw_body: Optional[bytes] = None
+    """Send exactly these bytes as the 200 body (garbage instead of a chat completion)."""
+    no_choices: bool = False
+    """A 200 chat completion whose `choices` list is empty."""
 
 
 @dataclass
@@ -190,12 +194,14 @@ class FakeOpenAIServer:
                 if reply.status != 200:
                     error = {"message": reply.error_message, "type": "scripted", "code": str(reply.status)}
                     return json.dumps({"error": error}).encode()
+                if reply.raw_body is not None:
+                    return reply.raw_body
                 return json.dumps({
                     "id": "chatcmpl-fake",
                     "object": "chat.completion",
                     "created": 0,
                     "model": body.get("model", ""),
-                    "choices": [{"index": 0, "finish_reason": "stop",
+                    "choices": [] if reply.no_choices else [{"index": 0, "finish_reason": "stop",
                                  "message": {"role": "assistant", "content": reply.content}}],
                     "usage": {"prompt_tokens": reply.prompt_tokens, "completion_tokens": reply.completion_tokens,
                               "total_tokens": reply.prompt_tokens + reply.completion_tokens},

@@ -204,7 +204,8 @@ class BuildConfig(MapConfig):
     providers: SemanticProvidersConfig = field(default_factory=SemanticProvidersConfig)
     """Which captioner, merger, background and relation judges run."""
     edges: EdgeCandidateConfig = field(default_factory=EdgeCandidateConfig)
-    """Which object pairs are asked for a relation."""
+    """Which object pairs are asked for a relation (scaled by fusion.sample.delta_sample); also the
+    geometric judge's reach of "near"."""
 
 
 @dataclass
@@ -237,7 +238,8 @@ def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | 
     `point_labels`: with the simulated VLM, labels computed elsewhere (default: `simulated_point_labels`)."""
     from backend.perception.embedding import TextEncoder
 
-    providers = make_providers(config.providers, world)
+    delta_sample = config.fusion.sample.delta_sample  # one knob: the mapping's, for candidates and "near" alike
+    providers = make_providers(config.providers, world, config.edges, delta_sample)
     text_encoder = TextEncoder(config.providers.text)
     if world is None or config.providers.vlm != "simulated":
         point_labels = None
@@ -246,7 +248,7 @@ def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | 
     t0 = time.perf_counter()
     semantics = describe_objects(objects, providers, config.semantics, text_encoder, point_labels, progress)
     t1 = time.perf_counter()
-    edges = build_edges(objects, semantics, providers.relations, config.edges)
+    edges = build_edges(objects, semantics, providers.relations, config.edges, delta_sample=delta_sample)
     t2 = time.perf_counter()
     return semantics, edges, providers, {"semantics": t1 - t0, "edges": t2 - t1}
 

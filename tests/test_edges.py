@@ -118,6 +118,17 @@ def test_boxes_five_cm_apart_are_near_and_candidates():
     assert pair.threshold_m == pytest.approx(20 * 0.01 * np.sqrt(np.sqrt(3 * 0.3**2)) + 0.05)
 
 
+def test_the_mapping_delta_sample_scales_candidates_and_near_alike():
+    # 0.3 m boxes 0.25 m apart: beyond the reach at delta_sample 0.01 m (0.194 m), within it at 0.02 m (0.338 m).
+    left = summary(1, box_surface([0.0, 0.0, 0.0], [0.3, 0.3, 0.3]))
+    right = summary(2, box_surface([0.55, 0.0, 0.0], [0.85, 0.3, 0.3]))
+    assert candidate_pairs([left, right]) == [] and JUDGE.relate(left, right).relation == "none"
+    assert candidate_pairs([left, right], delta_sample=0.02) == [(0, 1)]
+    assert GeometricRelationJudge(delta_sample=0.02).relate(left, right).relation == "near"
+    with pytest.raises(ValueError, match="delta_sample"):
+        GeometricRelationJudge(delta_sample=0.0)
+
+
 def test_boxes_three_metres_apart_are_not_candidates_and_unrelated():
     left = summary(1, box_surface([0.0, 0.0, 0.0], [0.3, 0.3, 0.3]))
     right = summary(2, box_surface([3.3, 0.0, 0.0], [3.6, 0.3, 0.3]))
@@ -126,10 +137,12 @@ def test_boxes_three_metres_apart_are_not_candidates_and_unrelated():
 
 
 def test_threshold_is_the_dynamic_nn_radius_times_the_multiple_plus_the_floor():
-    cfg = EdgeCandidateConfig(delta_sample=0.01, gap_multiple=20.0, floor_m=0.05)
+    cfg = EdgeCandidateConfig(gap_multiple=20.0, floor_m=0.05)
     a, b = np.array([0.3, 0.4, 0.0]), np.array([2.0, 0.0, 0.0])  # diagonals 0.5 m and 2 m
     expected = 20.0 * 0.01 * (np.sqrt(0.5) + np.sqrt(2.0)) / 2 + 0.05
-    assert cfg.threshold(a, b) == pytest.approx(expected)
+    assert cfg.threshold(a, b) == pytest.approx(expected)  # the mapping's default delta_sample, 0.01 m
+    assert cfg.threshold(a, b, delta_sample=0.01) == pytest.approx(expected)
+    assert cfg.threshold(a, b, delta_sample=0.02) == pytest.approx(2 * expected - 0.05)
     # Single points at just under / just over the threshold (boxes of one point, diagonal 0).
     reach = cfg.threshold(np.zeros(3), np.zeros(3))
     assert reach == pytest.approx(0.05)

@@ -9,9 +9,11 @@ spacing
 
     delta_nn(a, b) = delta_sample * (sqrt(diag_a) + sqrt(diag_b)) / 2          metres
 
-as its "same surface" radius. A relation needs more room than that: a mug on a desk touches
-it, but a chair 20 cm from the desk is still "near". We therefore call a and b candidates when
-the smallest distance between their points is at most
+as its "same surface" radius. delta_sample is the mapping's knob (`SampleConfig.delta_sample`,
+`--fusion.sample.delta-sample`); the build passes it in, so the candidates and the geometric
+judge's "near" measure with the spacing the clouds were thinned to. A relation needs more room
+than that: a mug on a desk touches it, but a chair 20 cm from the desk is still "near". We
+therefore call a and b candidates when the smallest distance between their points is at most
 
     threshold(a, b) = gap_multiple * delta_nn(a, b) + floor_m
 
@@ -43,15 +45,22 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.mapping.downsample import SampleConfig
 from backend.semantics.providers import ObjectSummary
+
+
+def mapping_delta_sample(delta_sample: float | None) -> float:
+    """`delta_sample`, or the mapping's default (SampleConfig.delta_sample) when None; metres, > 0."""
+    value = SampleConfig().delta_sample if delta_sample is None else float(delta_sample)
+    if not value > 0:
+        raise ValueError(f"delta_sample must be > 0 metres, got {value}")
+    return value
 
 
 @dataclass
 class EdgeCandidateConfig:
-    """How candidate pairs for relation edges are found."""
+    """How candidate pairs for relation edges are found (delta_sample comes from the mapping, see the module docs)."""
 
-    delta_sample: float = 0.01
-    """Base constant of the dynamic downsampling, metres (the mapping's SampleConfig.delta_sample)."""
     gap_multiple: float = 20.0
     """Point spacings delta_nn of empty space allowed between two related objects (see module docs)."""
     floor_m: float = 0.05
@@ -60,8 +69,6 @@ class EdgeCandidateConfig:
     """Each object keeps its nearest this many candidates; a pair is kept when either object keeps it (0 = no cap)."""
 
     def __post_init__(self) -> None:
-        if not self.delta_sample > 0:
-            raise ValueError(f"EdgeCandidateConfig.delta_sample must be > 0 metres, got {self.delta_sample}")
         if not self.gap_multiple >= 0:
             raise ValueError(f"EdgeCandidateConfig.gap_multiple must be >= 0, got {self.gap_multiple}")
         if not self.floor_m >= 0:
@@ -69,11 +76,13 @@ class EdgeCandidateConfig:
         if self.max_pairs_per_object < 0:
             raise ValueError(f"EdgeCandidateConfig.max_pairs_per_object must be >= 0 (0 = no cap), got {self.max_pairs_per_object}")
 
-    def threshold(self, extent_a: np.ndarray, extent_b: np.ndarray) -> np.ndarray:
-        """gap_multiple * delta_nn + floor_m, metres, for box extents (3,) or (N, 3) each."""
+    def threshold(self, extent_a: np.ndarray, extent_b: np.ndarray, delta_sample: float | None = None) -> np.ndarray:
+        """gap_multiple * delta_nn + floor_m, metres, for box extents (3,) or (N, 3) each; `delta_sample`:
+        the mapping's (SampleConfig.delta_sample, its default when None)."""
+        delta_sample = mapping_delta_sample(delta_sample)
         diag_a = np.linalg.norm(np.asarray(extent_a, dtype=np.float64), axis=-1)
         diag_b = np.linalg.norm(np.asarray(extent_b, dtype=np.float64), axis=-1)
-        delta_nn = self.delta_sample * (np.sqrt(diag_a) + np.sqrt(diag_b)) / 2.0
+        delta_nn = delta_sample * (np.sqrt(diag_a) + np.sqrt(diag_b)) / 2.0
         return self.gap_multiple * delta_nn + self.floor_m
 
 
@@ -125,10 +134,12 @@ def cloud_distance(a: np.ndarray, b: np.ndarray, bound: float = np.inf, tree_b: 
     return float(np.min(dist))
 
 
-def find_candidates(objects: Sequence[ObjectSummary], config: EdgeCandidateConfig | None = None) -> list[CandidatePair]:
+def find_candidates(objects: Sequence[ObjectSummary], config: EdgeCandidateConfig | None = None,
+                    delta_sample: float | None = None) -> list[CandidatePair]:
     """Pairs of objects whose points come within the pair's dynamic threshold, nearest-capped.
 
-    Objects without points are measured by their boxes. Sorted by (i, j).
+    Objects without points are measured by their boxes. Sorted by (i, j). `delta_sample`: the
+    mapping's (SampleConfig.delta_sample; its default when None).
     """
     config = config or EdgeCandidateConfig()
     n = len(objects)
@@ -136,7 +147,7 @@ def find_candidates(objects: Sequence[ObjectSummary], config: EdgeCandidateConfi
         return []
     lo, hi = _boxes(objects)
     extents = hi - lo
-    thresholds = config.threshold(extents[:, None, :], extents[None, :, :])
+    thresholds = config.threshold(extents[:, None, :], extents[None, :, :], delta_sample)
     box_gap = box_distances(lo, hi)
     ii, jj = np.nonzero(np.triu(box_gap <= thresholds, k=1))
     clouds = [_points(o) for o in objects]
@@ -172,6 +183,7 @@ def _cap_per_object(pairs: list[CandidatePair], n: int, cap: int) -> list[Candid
     return sorted((p for p in pairs if (p.i, p.j) in kept), key=lambda p: (p.i, p.j))
 
 
-def candidate_pairs(objects: Sequence[ObjectSummary], config: EdgeCandidateConfig | None = None) -> list[tuple[int, int]]:
+def candidate_pairs(objects: Sequence[ObjectSummary], config: EdgeCandidateConfig | None = None,
+                    delta_sample: float | None = None) -> list[tuple[int, int]]:
     """Index pairs (i, j), i < j, of the objects that may be related; see `find_candidates`."""
-    return [(p.i, p.j) for p in find_candidates(objects, config)]
+    return [(p.i, p.j) for p in find_candidates(objects, config, delta_sample)]

@@ -33,7 +33,8 @@ order (the first that holds wins, a before b at each step):
    a's bottom + the gap), a's and b's footprints overlap by `footprint_overlap` of a's
    footprint, and at least `above_fraction` of a's points are above b's supporting top.
 4. near: the clouds come within the candidate threshold (backend.edges.candidates) but no rule
-   above holds.
+   above holds. The judge is given that threshold when it is built (the build's `edges` config and
+   the mapping's delta_sample), so "near" reaches exactly as far as the candidate search.
 5. none: farther apart than that.
 
 The judge sees one pair at a time: an orange in a thin-bottomed bowl on a counter also rests,
@@ -43,12 +44,12 @@ synthetic kitchen, tests/test_edges.py).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from backend.edges.candidates import EdgeCandidateConfig, cloud_distance
+from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
 from backend.semantics.providers import ObjectSummary, RelationAnswer, RelationJudge
 
 
@@ -88,8 +89,6 @@ class GeometricRuleConfig:
     """a's thickness across b's side face, as a share of b's extent along that axis, at most this for "a part of b"."""
     contact_distance_m: float = 0.02
     """Points of a and b this close, metres, touch (part-of needs contact)."""
-    proximity: EdgeCandidateConfig = field(default_factory=EdgeCandidateConfig)
-    """The candidate threshold, reused as the reach of "near"."""
 
     def __post_init__(self) -> None:
         for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
@@ -161,12 +160,17 @@ class GeometricRelationJudge(RelationJudge):
 
     name = "geometric-rules"
 
-    def __init__(self, config: GeometricRuleConfig | None = None) -> None:
+    def __init__(self, config: GeometricRuleConfig | None = None, proximity: EdgeCandidateConfig | None = None,
+                 delta_sample: float | None = None) -> None:
+        """`proximity` and `delta_sample`: the candidate threshold, reused as the reach of "near" (the
+        build passes its `edges` config and the mapping's SampleConfig.delta_sample; defaults when None)."""
         self.config = config or GeometricRuleConfig()
+        self.proximity = proximity or EdgeCandidateConfig()
+        self.delta_sample = mapping_delta_sample(delta_sample)
 
     def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer:
         body_a, body_b = _Body.of(a), _Body.of(b)
-        reach = float(self.config.proximity.threshold(body_a.extent, body_b.extent))
+        reach = float(self.proximity.threshold(body_a.extent, body_b.extent, self.delta_sample))
         small, large = sorted((body_a.points, body_b.points), key=len)
         # Beyond the reach every rule fails, so the search may stop there (inf = farther).
         distance = cloud_distance(small, large, bound=max(reach, self.config.contact_distance_m), tree_b=cKDTree(large))

@@ -40,13 +40,14 @@ def make_node(obj: MapObject, item: ObjectSemantics) -> Node:
 
 def build_edges(objects: Sequence[MapObject], semantics: Sequence[ObjectSemantics], judge: RelationJudge,
                 config: Optional[EdgeCandidateConfig] = None,
-                progress: Optional[Callable[[int, int], None]] = None) -> list[Edge]:
+                progress: Optional[Callable[[int, int], None]] = None, delta_sample: Optional[float] = None) -> list[Edge]:
     """Relations between nearby objects; background and "invalid" objects take no part (a floor
-    would otherwise be "under" everything)."""
+    would otherwise be "under" everything). `delta_sample`: the mapping's (fusion.sample.delta_sample),
+    which scales the candidate threshold (its default when None)."""
     by_id = {s.object_id: s for s in semantics}
     members = [o for o in objects if not by_id[o.id].is_background and by_id[o.id].final_caption != INVALID_CAPTION]
     summaries = [ObjectSummary(o.id, by_id[o.id].final_caption, o.center(), o.extent(), o.points) for o in members]
-    pairs = candidate_pairs(summaries, config)
+    pairs = candidate_pairs(summaries, config, delta_sample)
     edges = []
     for n, (i, j) in enumerate(pairs):
         a, b = summaries[i], summaries[j]

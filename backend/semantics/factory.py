@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
+from backend.edges.candidates import EdgeCandidateConfig
 from backend.edges.geometric_rules import GeometricRelationJudge, GeometricRuleConfig
 from backend.llm.client import ChatClientConfig
 from backend.perception.embedding import TextEncoderConfig
@@ -47,7 +48,7 @@ class SemanticProvidersConfig:
     merger_rules: RuleMergerConfig = field(default_factory=RuleMergerConfig)
     """The rule engine's settings."""
     geometric: GeometricRuleConfig = field(default_factory=GeometricRuleConfig)
-    """The geometric relation judge's tolerances."""
+    """The geometric relation judge's tolerances (its reach of "near" is the build's edge candidate threshold)."""
     text: TextEncoderConfig = field(default_factory=TextEncoderConfig)
     """The text encoder (all-MiniLM-L6-v2) that compares captions."""
 
@@ -94,8 +95,11 @@ class SemanticProviders:
         return total
 
 
-def make_providers(config: SemanticProvidersConfig, world: Optional[World] = None) -> SemanticProviders:
-    """The providers `config` names; "simulated" needs the capture's synthetic world."""
+def make_providers(config: SemanticProvidersConfig, world: Optional[World] = None,
+                   edges: Optional[EdgeCandidateConfig] = None, delta_sample: Optional[float] = None) -> SemanticProviders:
+    """The providers `config` names; "simulated" needs the capture's synthetic world. `edges` and
+    `delta_sample`: the build's candidate threshold (BuildConfig.edges, fusion.sample.delta_sample),
+    which the geometric judge uses as the reach of "near" (defaults when None)."""
     clients = []
     vlm_client = llm_client = None
     if "endpoint" in (config.vlm, config.llm, config.relations):
@@ -130,7 +134,7 @@ def make_providers(config: SemanticProvidersConfig, world: Optional[World] = Non
         merger = EndpointCaptionMerger(llm_client)
 
     if config.relations == "geometric":
-        relations: RelationJudge = GeometricRelationJudge(config.geometric)
+        relations: RelationJudge = GeometricRelationJudge(config.geometric, edges, delta_sample)
     else:
         from backend.semantics.endpoint_providers import EndpointRelationJudge
 

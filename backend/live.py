@@ -27,7 +27,7 @@ from backend.ingest.capture_reader import CaptureReader
 from backend.ingest.live_source import LiveSourceConfig, LiveSourceStats, ZenohLiveSource
 from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.topics import topic_by_name
 
 log = logging.getLogger(__name__)

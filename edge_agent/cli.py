@@ -40,7 +40,7 @@ def run_command(args: Sequence[str]) -> int:
 
 
 def info_command(args: Sequence[str]) -> int:
-    from edge_agent.sinks.capture_info import capture_info, format_capture_info
+    from shared.capture.info import capture_info, format_capture_info
 
     parser = argparse.ArgumentParser(prog="edge-agent info", description="Summarise a capture directory or .mcap file.")
     parser.add_argument("path", type=Path, help="a capture directory (with metadata.yaml) or one .mcap file")
@@ -54,7 +54,7 @@ def info_command(args: Sequence[str]) -> int:
 
 
 def recover_command(args: Sequence[str]) -> int:
-    from edge_agent.sinks.recover import RecoverError, recover
+    from shared.capture.recover import RecoverError, recover
 
     parser = argparse.ArgumentParser(
         prog="edge-agent recover",

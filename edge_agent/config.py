@@ -17,7 +17,7 @@ import tyro
 from edge_agent.sensors.ch110_serial import Ch110Config
 from edge_agent.sensors.lio import LioConfig
 from edge_agent.sensors.realsense import RealSenseConfig
-from edge_agent.sinks.mcap_recorder import RecorderConfig
+from shared.capture.recorder import RecorderConfig
 from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
 from edge_agent.sync.pairing import PairingConfig

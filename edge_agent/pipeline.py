@@ -37,8 +37,8 @@ from edge_agent.config import AgentConfig
 from edge_agent.health import HealthMonitor, StreamCounters
 from edge_agent.queues import SampleQueue
 from edge_agent.sensors.base import ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource
-from edge_agent.sinks.disk_watch import ImagePause
-from edge_agent.sinks.mcap_recorder import McapRecorder
+from shared.capture.disk_watch import ImagePause
+from shared.capture.recorder import McapRecorder
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamStats
 from edge_agent.sync.clock import ClockAligner, ClockAlignConfig
 from edge_agent.sync.pairing import ColorDepthPairer

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared import frames, messages, topics
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose

@@ -6,8 +6,8 @@ import shutil
 
 import pytest
 
-from edge_agent.sinks.capture_info import capture_info, format_capture_info
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.info import capture_info, format_capture_info
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared import topics
 from tests.mcap_util import CapturePlan, planned_messages, record_capture
 

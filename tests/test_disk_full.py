@@ -20,8 +20,8 @@ from rosbags.highlevel import AnyReader
 
 from edge_agent.cli import main as edge_agent
 from edge_agent.run import describe_summary, run_agent
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
-from edge_agent.sinks.recover import has_summary
+from shared.capture.recorder import McapRecorder, RecorderConfig
+from shared.capture.reader import has_summary
 from shared import messages, topics
 from shared.sim.pipeline import SimConfig, run_sim
 from tests.mcap_util import T0_NS

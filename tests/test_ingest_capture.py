@@ -16,7 +16,7 @@ from backend.ingest.capture_reader import (
     read_posed_frames,
 )
 from edge_agent.run import run_agent
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared import frames as frame_names
 from shared import messages, topics
 from shared.camera import CameraIntrinsics

@@ -7,7 +7,7 @@ import shutil
 
 from backend.ingest.sources import MessageSource, RawMessage
 from backend.live import _Keep
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from tests.mcap_util import CapturePlan, planned_messages
 
 

@@ -1,4 +1,4 @@
-"""Reading an MCAP file chunk by chunk (shared/mcap_chunks.py) when a length field is damaged.
+"""Reading an MCAP file chunk by chunk (shared/capture/reader.py) when a length field is damaged.
 
 Found by the fuzz benchmark (`python -m benchmarks.fuzz --target mcap`, BENCHMARKS.md): a length
 field inside a chunk or an index record, set to an extreme by one damaged byte, made the reader
@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from backend.ingest.capture_reader import CaptureReadStats, read_posed_frames
-from shared.mcap_chunks import DamagedMcapError, iter_checked_messages
+from shared.capture.reader import DamagedMcapError, iter_checked_messages
 from tests.mcap_util import record_capture
 
 _MESSAGE_INDEX = 0x07

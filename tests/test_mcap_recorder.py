@@ -14,7 +14,7 @@ import yaml
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderClosedError, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderClosedError, RecorderConfig
 from shared import messages, topics
 from tests.mcap_util import INTRINSICS, T0_NS, CapturePlan, planned_messages, record_capture
 

@@ -23,9 +23,10 @@ from mcap.stream_reader import breakup_chunk
 from rosbags.highlevel import AnyReader
 
 from edge_agent.cli import main as edge_agent
-from edge_agent.sinks.capture_info import capture_info
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
-from edge_agent.sinks.recover import has_summary, recover
+from shared.capture.info import capture_info
+from shared.capture.recorder import McapRecorder, RecorderConfig
+from shared.capture.reader import has_summary
+from shared.capture.recover import recover
 from shared import topics
 from tests.mcap_util import T0_NS, CapturePlan, planned_messages, record_capture
 from tests.tmpfs_util import fill, tmpfs  # noqa: F401 (the fixture)
@@ -38,7 +39,7 @@ CHILD = textwrap.dedent("""
     import sys
     from pathlib import Path
     import numpy as np
-    from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+    from shared.capture.recorder import McapRecorder, RecorderConfig
     from shared import messages, topics
     recorder = McapRecorder(RecorderConfig(output_dir=Path(sys.argv[1]), capture_name="crash",
                                            chunk_size_bytes=64_000, fsync_interval_s=3600.0))

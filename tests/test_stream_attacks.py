@@ -22,8 +22,8 @@ from mcap.reader import make_reader
 from backend.ingest.live_source import LiveSourceConfig, ZenohLiveSource
 from backend.ingest.sources import RawMessage
 from edge_agent.sinks.backfill import BackfillConfig
-from edge_agent.sinks.capture_info import capture_files
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.layout import capture_files
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamConfig
 from shared import topics
 from shared.camera import CameraIntrinsics

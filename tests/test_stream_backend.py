@@ -17,8 +17,8 @@ from mcap.reader import make_reader
 from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig
 from backend.ingest.live_source import LiveSourceConfig, LostRange, ZenohLiveSource
 from backend.ingest.sources import McapSource, MessageSource, RawMessage, header_stamp_ns
-from edge_agent.sinks.capture_info import capture_files
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig, RecorderListener
+from shared.capture.layout import capture_files
+from shared.capture.recorder import McapRecorder, RecorderConfig, RecorderListener
 from shared import messages, topics
 from shared.camera import CameraIntrinsics
 from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key

@@ -13,7 +13,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from edge_agent.sinks.backfill import BackfillConfig
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamConfig
 from shared import topics
 from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key, liveliness_key

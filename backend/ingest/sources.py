@@ -23,13 +23,11 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from edge_agent.sinks.capture_info import capture_files
-from edge_agent.sinks.recover import has_summary
-from shared.mcap_chunks import BadChunk, iter_checked_messages
+from shared.capture.layout import MCAP_MAGIC, capture_files
+from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
 
 log = logging.getLogger(__name__)
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 _STAMP = {b"\x00\x01": struct.Struct("<iI"), b"\x00\x00": struct.Struct(">iI")}  # CDR little / big endian
 _TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
@@ -111,7 +109,7 @@ class McapSource(MessageSource):
             if not file.is_file():
                 raise FileNotFoundError(f"capture file {file} (listed in the capture's metadata.yaml) does not exist")
             with open(file, "rb") as stream:
-                if stream.read(8) != MCAP_MAGIC:
+                if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                     raise ValueError(f"{file} is not an MCAP file (wrong magic bytes); expected a capture directory "
                                      "written by the edge agent or `rag3dsg convert`, or one of its .mcap files")
             if not has_summary(file):

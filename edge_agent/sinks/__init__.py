@@ -1,1 +1,2 @@
-"""Where captured messages go: MCAP files on disk (rosbag2 layout) and, later, Zenoh."""
+"""Where the agent's recorded messages go besides the capture (shared/capture/): the Zenoh stream
+(zenoh_publisher.py) and the backfill store and server that answer for missed ranges."""

@@ -1,6 +1,6 @@
 """Backfill: the agent answers Zenoh queries for any stored range of the capture (shared/stream.py).
 
-`BackfillStore` listens to the recorder (edge_agent/sinks/mcap_recorder.py) and keeps an index
+`BackfillStore` listens to the recorder (shared/capture/recorder.py) and keeps an index
 of where every message lives, so a query reads only the part of the capture it asks for:
 
 - on disk: each byte range the recorder hands to the operating system (a closed chunk and its
@@ -33,7 +33,7 @@ from mcap.exceptions import EndOfFile
 from mcap.records import DataEnd, Message
 from mcap.stream_reader import StreamReader
 
-from edge_agent.sinks.mcap_recorder import RecorderListener
+from shared.capture.recorder import RecorderListener
 from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, new_capture_id
 from shared.topics import Topic
 

@@ -1,6 +1,6 @@
 """Stream the capture over Zenoh while it is recorded (the contract is shared/stream.py).
 
-`EdgeStreamer` is a recorder listener (edge_agent/sinks/mcap_recorder.py). For every message
+`EdgeStreamer` is a recorder listener (shared/capture/recorder.py). For every message
 the recorder writes it gets the capture sequence number and the exact CDR bytes, hands them to
 the backfill store (edge_agent/sinks/backfill.py) and to a queue, and returns: a streamer
 thread publishes from the queue, one Zenoh publisher per topic on `zenoh_key(robot, topic)`,
@@ -43,7 +43,7 @@ from typing import Literal, Optional
 
 from edge_agent.sinks.backfill import BackfillConfig, BackfillStore
 from edge_agent.sinks.backfill_server import BackfillServer, BackfillServerStats
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderListener
+from shared.capture.recorder import McapRecorder, RecorderListener
 from shared.stream import CaptureEnd, StreamAttachment, end_of_capture_key, liveliness_key, load_stream_key
 from shared.topics import ALL_TOPICS, Topic, validate_robot_name, zenoh_key
 from shared.zenoh_session import ZenohConfig, open_session

@@ -18,7 +18,6 @@ from __future__ import annotations
 import errno
 import json
 import logging
-import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +26,8 @@ import cv2
 import numpy as np
 
 from backend.ingest.converters.gravity import UP_CHOICES, UpAlignment, align_up
-from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+from shared.capture.layout import CAPTURE_NAME, CAPTURE_NAME_RULE
+from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared import frames as frame_names
 from shared import messages, topics
 from backend.ingest.converters.registration import DepthToColor
@@ -36,7 +36,6 @@ from shared.se3 import Pose
 
 log = logging.getLogger(__name__)
 
-_CAPTURE_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 MM_PER_METRE = 1000.0
 
 
@@ -86,8 +85,8 @@ class ConvertConfig:
             raise ValueError(f"{owner}.skip_frames must be >= 0, got {self.skip_frames!r}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"{owner}.jpeg_quality must be in 1..100, got {self.jpeg_quality!r}")
-        if self.capture_name and not _CAPTURE_NAME.match(self.capture_name):
-            raise ValueError(f"{owner}.capture_name may hold only letters, digits, '_', '.', '-', got {self.capture_name!r}")
+        if self.capture_name and not CAPTURE_NAME.match(self.capture_name):
+            raise ValueError(f"{owner}.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
         if not self.depth_scale >= 0:
             raise ValueError(f"{owner}.depth_scale must be >= 0 units per metre (0 = the format's), got {self.depth_scale!r}")
         if not self.frame_rate_hz > 0:
@@ -245,8 +244,8 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FileExistsError(f"{out} already exists and is not an empty directory; choose another --out")
     name = config.capture_name or out.name
-    if not _CAPTURE_NAME.match(name):
-        raise ValueError(f"capture name {name!r} (from --out {out}) may hold only letters, digits, '_', '.', '-'; "
+    if not CAPTURE_NAME.match(name):
+        raise ValueError(f"capture name {name!r} (from --out {out}) {CAPTURE_NAME_RULE}; "
                          "set ConvertConfig.capture_name")
     if not index.frames:
         raise ValueError(f"{source}: no usable {index.format} frames (skipped: {index.skipped or 'none'})")

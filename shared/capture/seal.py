@@ -23,7 +23,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, DataEnd, Footer, Schema, Statistics, SummaryOffset
 
-MAGIC = b"\x89MCAP0\r\n"
+from shared.capture.layout import MCAP_MAGIC
+
 
 
 def seal_in_place(path: Path, end: int, schemas: Sequence[Schema], channels: Sequence[Channel]) -> Statistics:
@@ -60,7 +61,7 @@ def seal_in_place(path: Path, end: int, schemas: Sequence[Schema], channels: Seq
 
 def _scan(stream: BinaryIO, end: int) -> tuple[list[ChunkIndex], dict[int, int]]:
     """Chunk indexes and messages per channel id of the records in [0, end), from headers and message indexes."""
-    if stream.read(8) != MAGIC:
+    if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         raise ValueError(f"{getattr(stream, 'name', 'the file')} does not start with the MCAP magic")
     chunks: list[ChunkIndex] = []
     counts: dict[int, int] = {}
@@ -116,4 +117,4 @@ def _summary_and_footer(summary_start: int, schemas: Sequence[Schema], channels:
     crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), zlib.crc32(summary))
     footer = RecordBuilder()
     Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(footer)
-    return head + summary + footer.end() + MAGIC
+    return head + summary + footer.end() + MCAP_MAGIC

@@ -15,19 +15,14 @@ from typing import Mapping, Sequence
 
 import yaml
 
+from shared.capture.layout import METADATA_FILE
 from shared.messages import MESSAGE_ENCODING
 from shared.topics import Topic
 
 ROSBAG2_VERSION = 5
 """rosbag2 metadata format written: Humble's (files with times and counts; QoS as a YAML string).
 Iron and Jazzy read it too, and rosbags reads versions up to 9."""
-METADATA_FILE = "metadata.yaml"
 _INFINITE = {"sec": 2147483647, "nsec": 4294967295}  # how Humble's recorder writes "no deadline"
-
-
-def capture_file_name(capture_name: str, index: int) -> str:
-    """The rosbag2 name of a capture's index-th file: '<name>_<index>.mcap'."""
-    return f"{capture_name}_{index}.mcap"
 
 
 def offered_qos_profiles(topic: Topic) -> str:

@@ -1,4 +1,4 @@
-"""Recover MCAP files left by a crash (no footer or summary), as `edge-agent recover` does.
+"""Recover MCAP files left by a crash (no footer or summary): `edge-agent recover` (edge_agent/cli.py).
 
 A recorder killed by SIGKILL or a power cut leaves a file that ends somewhere inside a chunk
 (or inside the record after it) and has no summary, so most readers refuse it. `recover` reads
@@ -27,7 +27,6 @@ from __future__ import annotations
 import errno
 import logging
 import os
-import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,14 +37,13 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from edge_agent.sinks.rosbag2_metadata import (METADATA_FILE, FileRecord, TopicRecord, read_custom_data,
-                                               write_capture_metadata)
+from shared.capture.layout import METADATA_FILE, RECOVERED_SUFFIX, capture_order, is_capture_member, recovered_name
+from shared.capture.metadata import FileRecord, TopicRecord, read_custom_data, write_capture_metadata
+from shared.capture.reader import has_summary
 
 log = logging.getLogger(__name__)
 
-RECOVERED_SUFFIX = ".recovered.mcap"
 _WRITER_COMPRESSION = {"": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-_FILE_INDEX = re.compile(r"_(\d+)(?:\.recovered)?\.mcap$")
 
 
 class RecoverError(RuntimeError):
@@ -114,7 +112,7 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
     if path.is_dir():
         if output is not None:
             raise ValueError("output= applies to a single file; give a capture directory an out_dir instead")
-        sources = sorted((p for p in path.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX)), key=_capture_order)
+        sources = sorted((p for p in path.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX)), key=capture_order)
         if not sources:
             raise FileNotFoundError(f"{path} holds no .mcap files")
         if out is not None:
@@ -128,26 +126,15 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
         raise ValueError(f"{path} is itself a recovered file; recover the original instead")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        output = out / _recovered_name(path)
+        output = out / recovered_name(path)
     report = RecoveryReport([_recover_or_keep(path, None if output is None else Path(output))])
-    if _is_capture_member(path) and output is None:
+    if is_capture_member(path) and output is None:
         siblings = sorted((p for p in path.parent.glob("*.mcap")
-                           if p != path and not p.name.endswith(RECOVERED_SUFFIX)), key=_capture_order)
+                           if p != path and not p.name.endswith(RECOVERED_SUFFIX)), key=capture_order)
         others = [_describe_existing(p) for p in siblings]
-        report_all = RecoveryReport(sorted([*report.files, *others], key=lambda f: _capture_order(f.source)))
+        report_all = RecoveryReport(sorted([*report.files, *others], key=lambda f: capture_order(f.source)))
         report.metadata_path = rebuild_metadata(path.parent, report_all, read_custom_data(path.parent))
     return report
-
-
-def has_summary(path: Path) -> bool:
-    """True when the file ends in a valid footer and closing magic (it was finished)."""
-    try:
-        with open(path, "rb") as stream:
-            make_reader(stream).get_summary()
-            stream.seek(-8, os.SEEK_END)
-            return stream.read(8) == b"\x89MCAP0\r\n"
-    except Exception:  # any parse failure means "not a finished file"
-        return False
 
 
 def recover_file(source: Path, output: Path) -> FileRecovery:
@@ -240,7 +227,7 @@ class _Copier:
             header = self.header
             self.writer = Writer(self.out, compression=_WRITER_COMPRESSION.get(self.compression, CompressionType.NONE))
             self.writer.start(profile=header.profile if header else "ros2",
-                              library=f"{header.library if header else ''} (recovered by rag3dsg edge_agent.sinks.recover)")
+                              library=f"{header.library if header else ''} (recovered by rag3dsg shared.capture.recover)")
         return self.writer
 
     def finish(self) -> None:
@@ -311,7 +298,7 @@ def _recover_capture_into(capture: Path, sources: list[Path], out_dir: Path) -> 
             item.source, item.output = source, copy
             report.files.append(item)
         else:
-            report.files.append(recover_file(source, target / _recovered_name(source)))
+            report.files.append(recover_file(source, target / recovered_name(source)))
     for other in sorted(capture.iterdir()):
         if other.is_file() and other.suffix not in (".mcap", ".tmp") and other.name != METADATA_FILE:
             _copy(other, target / other.name)
@@ -355,7 +342,7 @@ def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
     if has_summary(source):
         log.info("%s is complete; nothing to recover", source)
         return _describe_existing(source)
-    target = output or source.with_name(_recovered_name(source))
+    target = output or source.with_name(recovered_name(source))
     if target.resolve() == source.resolve():
         raise ValueError(f"recovery output {target} would overwrite its source")
     return recover_file(source, target)
@@ -363,7 +350,7 @@ def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
 
 def _describe_existing(source: Path) -> FileRecovery:
     """A FileRecovery for a file that needs none (or whose recovery was already written)."""
-    recovered = source.with_name(_recovered_name(source))
+    recovered = source.with_name(recovered_name(source))
     if not has_summary(source):
         if recovered.exists() and has_summary(recovered):
             return FileRecovery(source=source, output=recovered)
@@ -377,17 +364,3 @@ def _describe_existing(source: Path) -> FileRecovery:
             result.messages_per_topic[topic] = result.messages_per_topic.get(topic, 0) + count
         result.start_ns, result.end_ns = summary.statistics.message_start_time, summary.statistics.message_end_time
     return result
-
-
-def _recovered_name(source: Path) -> str:
-    stem = source.name[: -len(".mcap")] if source.name.endswith(".mcap") else source.name
-    return stem + RECOVERED_SUFFIX
-
-
-def _capture_order(path: Path) -> tuple[int, str]:
-    match = _FILE_INDEX.search(path.name)
-    return (int(match.group(1)) if match else 1 << 62, path.name)
-
-
-def _is_capture_member(path: Path) -> bool:
-    return (path.parent / METADATA_FILE).exists() or bool(re.fullmatch(re.escape(path.parent.name) + r"_\d+\.mcap", path.name))

@@ -1,4 +1,5 @@
-"""Reading an MCAP file's messages with every chunk's CRC checked, skipping a damaged chunk.
+"""Reading a capture's MCAP files: whether one was finished (`has_summary`), and its messages with
+every chunk's CRC checked, skipping a damaged chunk.
 
 The recorder writes a CRC-32 of each chunk's uncompressed records. mcap's readers do not check it
 unless asked, and when asked they stop at the first bad chunk. A robot run cannot be repeated,
@@ -13,7 +14,8 @@ that size or the records after it. Records that hold no message (indexes, statis
 A top-level record whose length reaches past the end of the file cannot be stepped over: that
 raises DamagedMcapError, a ValueError naming the file and the offset.
 
-Used by the backend's capture reader and by `edge-agent info` (no third-party code beyond mcap).
+Used by the backend's capture reader (backend/ingest/sources.py) and by `edge-agent info`
+(shared/capture/info.py); no third-party code beyond mcap.
 """
 
 from __future__ import annotations
@@ -27,10 +29,12 @@ from typing import BinaryIO, Callable, Iterator, Optional
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
+from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
-MAGIC = b"\x89MCAP0\r\n"
+from shared.capture.layout import MCAP_MAGIC
+
 _RECORD_HEADER = struct.Struct("<BQ")
 _CHUNK_TIMES = struct.Struct("<QQ")
 _MESSAGE_INDEX_HEAD = struct.Struct("<HI")
@@ -38,6 +42,17 @@ _MESSAGE_INDEX_HEAD = struct.Struct("<HI")
 _CHUNK_HEAD = struct.Struct("<QQQII")
 """Message start and end time, uncompressed size, CRC, length of the compression name."""
 _PARSERS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
+
+
+def has_summary(path: Path) -> bool:
+    """True when the file ends in a valid footer and closing magic (it was finished)."""
+    try:
+        with open(path, "rb") as stream:
+            make_reader(stream).get_summary()
+            stream.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            return stream.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except Exception:  # any parse failure means "not a finished file"
+        return False
 
 
 class DamagedMcapError(ValueError):
@@ -138,7 +153,7 @@ def iter_checked_messages(stream: BinaryIO, file: str | Path,
             skipped(b"", f"a damaged {Opcode(opcode).name.lower()} record outside any chunk: ", exc)
             return []
 
-    if stream.read(len(MAGIC)) != MAGIC:
+    if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         raise DamagedMcapError(f"{file} does not start with the MCAP magic bytes")
     while True:
         offset = stream.tell()

@@ -1,9 +1,8 @@
 """The recorder's configuration, its stats snapshot, its listener interface and its error
-(edge_agent/sinks/mcap_recorder.py, which re-exports them, is the recorder)."""
+(shared/capture/recorder.py, which re-exports them, is the recorder)."""
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -11,13 +10,13 @@ from typing import Annotated, Literal
 import tyro
 from mcap.writer import CompressionType
 
-from edge_agent.sinks.disk_watch import ImagePause
+from shared.capture.disk_watch import ImagePause
+from shared.capture.layout import CAPTURE_NAME, CAPTURE_NAME_RULE
 from shared.topics import Topic
 
 Compression = Literal["none", "lz4", "zstd"]
 COMPRESSION = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
 """mcap's compression for each RecorderConfig.compression value."""
-_CAPTURE_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 @dataclass
@@ -62,8 +61,8 @@ class RecorderConfig:
     def validate(self) -> None:
         if self.compression not in COMPRESSION:
             raise ValueError(f"RecorderConfig.compression must be one of {sorted(COMPRESSION)}, got {self.compression!r}")
-        if self.capture_name and not _CAPTURE_NAME.match(self.capture_name):
-            raise ValueError(f"RecorderConfig.capture_name may hold only letters, digits, '_', '.', '-', got {self.capture_name!r}")
+        if self.capture_name and not CAPTURE_NAME.match(self.capture_name):
+            raise ValueError(f"RecorderConfig.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
         for name in ("chunk_size_bytes", "split_size_bytes", "min_free_disk_bytes", "resume_free_disk_bytes",
                      "hard_floor_free_disk_bytes"):
             value = getattr(self, name)

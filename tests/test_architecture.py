@@ -1,0 +1,52 @@
+"""Layering rules, checked on the source: the backend imports nothing from edge_agent.
+
+The capture format both sides use lives in shared/capture/; the robot side is edge_agent/. Only
+backend/demo.py, which runs the agent and the backend together, may import edge_agent.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BACKEND_MAY_IMPORT_EDGE_AGENT = {"backend/demo.py"}
+
+
+def imported_modules(source: str, filename: str) -> list[tuple[int, str]]:
+    """(line, module) of every import in `source`, at any depth (functions too); relative imports skipped."""
+    found = []
+    for node in ast.walk(ast.parse(source, filename=filename)):
+        if isinstance(node, ast.Import):
+            found.extend((node.lineno, alias.name) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.append((node.lineno, node.module))
+    return sorted(found)
+
+
+def forbidden_imports(paths: list[Path], package: str, allowed: set[str]) -> list[str]:
+    """'FILE:LINE imports MODULE' for each import of `package` (or a module in it) outside `allowed`."""
+    problems = []
+    for path in paths:
+        name = path.relative_to(REPO).as_posix() if path.is_relative_to(REPO) else str(path)
+        if name in allowed:
+            continue
+        for line, module in imported_modules(path.read_text(encoding="utf-8"), name):
+            if module == package or module.startswith(package + "."):
+                problems.append(f"{name}:{line} imports {module}")
+    return problems
+
+
+def test_the_backend_imports_nothing_from_edge_agent():
+    problems = forbidden_imports(sorted((REPO / "backend").rglob("*.py")), "edge_agent", BACKEND_MAY_IMPORT_EDGE_AGENT)
+    assert not problems, "the backend must not import the robot side (use shared/):\n" + "\n".join(problems)
+
+
+def test_the_rule_names_the_file_and_the_import(tmp_path):
+    bad = tmp_path / "stage.py"
+    bad.write_text("import numpy\n\n\ndef f():\n    from edge_agent.sinks.backfill import BackfillStore\n"
+                   "import edge_agent\nfrom shared.capture.recorder import McapRecorder\n", encoding="utf-8")
+    assert forbidden_imports([bad], "edge_agent", set()) == [
+        f"{bad}:5 imports edge_agent.sinks.backfill", f"{bad}:6 imports edge_agent"]
+    assert forbidden_imports([bad], "edge_agent", {str(bad)}) == []
+    assert forbidden_imports([bad], "edge", set()) == []  # a prefix of a name is not the package

@@ -35,6 +35,7 @@ from backend.mapping.fusion import FusionConfig, FusionStats, make_object_map
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
 from backend.mapping.objects import MapObject
+from backend.models import ModelsConfig
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
 from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers
 from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
@@ -54,6 +55,8 @@ class MapConfig:
     """The capture directory (or .mcap file) to map."""
     out: Path = Path("runs/map")
     """Run directory for the objects, the Rerun recording and the resolved config."""
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+    """Where each offline model comes from (YOLOX-Nano, MiniLM, SAM, CLIP; backend/models.py), for every stage."""
     ingest: CaptureReaderConfig = field(default_factory=lambda: CaptureReaderConfig(frame_stride=5))
     """Which frames are used (every 5th by default: 6 Hz of a 30 Hz capture, as ConceptGraphs strides)."""
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -129,8 +132,8 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     reader = reader if reader is not None else CaptureReader(config.capture, config.ingest)
     total = reader.count() if reader.source.replayable else 0
     # perception providers
-    segmenter = make_segmenter(config.perception, world=world)
-    embedder = make_embedder(config.perception, world=world)
+    segmenter = make_segmenter(config.perception, world=world, models=config.models)
+    embedder = make_embedder(config.perception, world=world, models=config.models)
     # mapping
     object_map = make_object_map(config.fusion)
     maintainer = MapMaintainer(config.maintenance)
@@ -239,8 +242,8 @@ def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | 
     from backend.perception.embedding import TextEncoder
 
     delta_sample = config.fusion.sample.delta_sample  # one knob: the mapping's, for candidates and "near" alike
-    providers = make_providers(config.providers, world, config.edges, delta_sample)
-    text_encoder = TextEncoder(config.providers.text)
+    providers = make_providers(config.providers, world, config.edges, delta_sample, config.models)
+    text_encoder = TextEncoder(config.models.minilm)
     if world is None or config.providers.vlm != "simulated":
         point_labels = None
     elif point_labels is None:

@@ -53,11 +53,40 @@ def test_no_config_class_appears_twice_for_the_edge_threshold():
         "edges.gap_multiple", "edges.floor_m", "edges.max_pairs_per_object"]
 
 
+def owners_of(cls: type) -> list[str]:
+    """Dotted paths of the fields typed `cls` (the places a config class is held)."""
+    hints = {}
+    found = []
+    for path, owner in PATHS:
+        if owner not in hints:
+            hints[owner] = typing.get_type_hints(owner)
+        annotation = hints[owner][path.rsplit(".", 1)[-1]]
+        if cls in (annotation, *typing.get_args(annotation)):
+            found.append(path)
+    return found
+
+
+def test_each_model_has_one_config_field_and_the_registry_names_it():
+    from backend.models import REGISTRY, ModelsConfig, TextEncoderConfig
+
+    assert owners_of(ModelsConfig) == ["models"]
+    assert owners_of(TextEncoderConfig) == ["models.minilm"]  # the MiniLM encoder: one config, not one per user
+    for knob in ("yolox_onnx", "sam_checkpoint", "clip_checkpoint", "cache_dir"):
+        # (providers.*_endpoint.cache_dir is the LLM answer cache, another knob)
+        assert [p for p in paths_named(knob) if not p.startswith("providers.")] == [f"models.{knob}"], knob
+    # No component keeps a model location of its own.
+    for stale in ("model_path", "checkpoint", "download_url", "sha256", "text"):
+        assert paths_named(stale) == [], stale
+    flags = {"--" + path.replace("_", "-") for path, _ in PATHS}
+    for entry in REGISTRY:
+        assert entry.knob in flags, entry
+
+
 def test_the_build_hands_the_mapping_delta_sample_to_candidates_and_the_judge(monkeypatch):
     seen = {}
 
-    def fake_make_providers(config, world, edges, delta_sample):
-        seen["providers"] = (edges, delta_sample)
+    def fake_make_providers(config, world, edges, delta_sample, models):
+        seen["providers"] = (edges, delta_sample, models)
         return type("P", (), {"relations": None})()
 
     def fake_build_edges(objects, semantics, judge, config, delta_sample):
@@ -67,8 +96,9 @@ def test_the_build_hands_the_mapping_delta_sample_to_candidates_and_the_judge(mo
     monkeypatch.setattr(pipeline, "make_providers", fake_make_providers)
     monkeypatch.setattr(pipeline, "build_edges", fake_build_edges)
     monkeypatch.setattr(pipeline, "describe_objects", lambda *args: [])
-    monkeypatch.setattr("backend.perception.embedding.TextEncoder", lambda *args: None)
+    monkeypatch.setattr("backend.perception.embedding.TextEncoder", lambda config: seen.setdefault("text", config))
     config = BuildConfig()
     config.fusion.sample.delta_sample = 0.02
     pipeline.run_semantics([], config, None)
-    assert seen["providers"] == (config.edges, 0.02) and seen["edges"] == (config.edges, 0.02)
+    assert seen["providers"] == (config.edges, 0.02, config.models) and seen["edges"] == (config.edges, 0.02)
+    assert seen["text"] is config.models.minilm

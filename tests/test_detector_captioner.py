@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from backend.perception.yolox import YoloxConfig, YoloxDetector
+from backend.models import ModelsConfig
+from backend.perception.yolox import YoloxDetector
 from backend.semantics.detector_captioner import (
     DetectorCaptioner,
     DetectorCaptionerConfig,
@@ -103,7 +104,7 @@ def test_head_noun():
 def test_yolox_captioner_names_the_7scenes_frame0_objects(team_shared):
     """The boxes the models README reports on redkitchen frame 0, drawn by eye as region masks."""
     rgb = cv2.imread(str(team_shared / "data" / "7scenes-redkitchen" / "frame-000000.color.jpg"))[:, :, ::-1].copy()
-    detector = YoloxDetector(YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx")))
+    detector = YoloxDetector(models=ModelsConfig(yolox_onnx=str(team_shared / "models" / "yolox_nano.onnx")))
     captioner = DetectorCaptioner(detector=detector)
     regions = {"dining table": (200, 150, 640, 480), "chair": (420, 140, 550, 212), "cup": (365, 162, 404, 204)}
     for label, box in regions.items():

@@ -73,8 +73,7 @@ def test_seven_scenes_with_cpu_defaults_finds_the_table_chairs_and_a_cup(team_sh
     assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(capture)]) == 0
     config = BuildConfig(capture=capture, out=tmp_path / "run")
     model = str(team_shared / "models" / "yolox_nano.onnx")
-    config.perception.yolox_depth.yolox.model_path = model
-    config.providers.detector_captioner.yolox.model_path = model
+    config.models.yolox_onnx = model  # one knob: the segmenter and the captioner both ask the registry
     built = build_graph(config)
     result = built.map
     assert built.graph.provenance["providers"]["captioner"] == "yolox-captioner"

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from backend.ingest.frames import PosedFrame
+from backend.models import ModelNotFound, ModelsConfig
 from backend.perception.base import Detection
 from backend.perception.clip import ClipConfig, ClipEmbedder, padded_crop_box
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
@@ -42,7 +43,8 @@ def _frame():
 def test_sam_adapter_converts_records(fake_sam, tmp_path):
     ckpt = tmp_path / "sam_vit_b.pth"
     ckpt.write_bytes(b"weights")
-    seg = SamSegmenter(SamConfig(checkpoint=str(ckpt), model_type="vit_b", device="cpu", points_per_side=8, pred_iou_thresh=0.5))
+    seg = SamSegmenter(SamConfig(model_type="vit_b", device="cpu", points_per_side=8, pred_iou_thresh=0.5),
+                       ModelsConfig(sam_checkpoint=str(ckpt)))
     (gen,) = fake_sam.SamAutomaticMaskGenerator.instances
     assert gen.kwargs["points_per_side"] == 8 and gen.kwargs["pred_iou_thresh"] == 0.5
     assert gen.kwargs["output_mode"] == "binary_mask"
@@ -64,10 +66,10 @@ def test_sam_record_shape_check():
 def test_sam_config_and_checkpoint_errors(fake_sam, tmp_path):
     with pytest.raises(ValueError, match="model_type"):
         SamConfig(model_type="vit_xl")
-    with pytest.raises(ValueError, match="checkpoint is empty"):
+    with pytest.raises(ModelNotFound, match="needs a checkpoint: set --models.sam-checkpoint PATH"):
         SamSegmenter(SamConfig())
-    with pytest.raises(FileNotFoundError, match="not a file"):
-        SamSegmenter(SamConfig(checkpoint=str(tmp_path / "missing.pth")))
+    with pytest.raises(FileNotFoundError, match="--models.sam-checkpoint points to .* not a file"):
+        SamSegmenter(SamConfig(), ModelsConfig(sam_checkpoint=str(tmp_path / "missing.pth")))
 
 
 def test_missing_libraries_name_the_gpu_extra(monkeypatch, tmp_path):
@@ -76,7 +78,7 @@ def test_missing_libraries_name_the_gpu_extra(monkeypatch, tmp_path):
     ckpt = tmp_path / "sam.pth"
     ckpt.write_bytes(b"w")
     with pytest.raises(ImportError, match=r"pip install 'rag3dsg\[gpu\]'"):
-        SamSegmenter(SamConfig(checkpoint=str(ckpt)))
+        SamSegmenter(SamConfig(), ModelsConfig(sam_checkpoint=str(ckpt)))
     with pytest.raises(ImportError, match=r"pip install 'rag3dsg\[gpu\]'"):
         ClipEmbedder(ClipConfig(device="cpu"))
 
@@ -107,18 +109,19 @@ def test_clip_adapter_embeds_crops(fake_clip, tmp_path):
 
 
 def test_clip_checkpoint_path(fake_clip, tmp_path):
-    with pytest.raises(FileNotFoundError, match="not a file"):
-        ClipEmbedder(ClipConfig(model_name="ViT-B-32", checkpoint=str(tmp_path / "none.pt"), device="cpu"))
+    with pytest.raises(FileNotFoundError, match="--models.clip-checkpoint points to .* not a file"):
+        ClipEmbedder(ClipConfig(model_name="ViT-B-32", device="cpu"), ModelsConfig(clip_checkpoint=str(tmp_path / "none.pt")))
     ckpt = tmp_path / "clip.pt"
     ckpt.write_bytes(b"w")
-    ClipEmbedder(ClipConfig(model_name="ViT-B-32", checkpoint=str(ckpt), device="cpu"))
+    ClipEmbedder(ClipConfig(model_name="ViT-B-32", device="cpu"), ModelsConfig(clip_checkpoint=str(ckpt)))
     assert fake_clip.calls[-1]["pretrained"] == str(ckpt)
 
 
 def test_factory_builds_gpu_providers(fake_sam, fake_clip, tmp_path):
     ckpt = tmp_path / "sam.pth"
     ckpt.write_bytes(b"w")
-    cfg = PerceptionConfig(segmenter="sam", embedder="clip", sam=SamConfig(checkpoint=str(ckpt), device="cpu"),
+    cfg = PerceptionConfig(segmenter="sam", embedder="clip", sam=SamConfig(device="cpu"),
                            clip=ClipConfig(model_name="ViT-B-32", device="cpu"))
-    assert isinstance(make_segmenter(cfg), SamSegmenter)
-    assert isinstance(make_embedder(cfg), ClipEmbedder)
+    models = ModelsConfig(sam_checkpoint=str(ckpt))
+    assert isinstance(make_segmenter(cfg, models=models), SamSegmenter)
+    assert isinstance(make_embedder(cfg, models=models), ClipEmbedder)

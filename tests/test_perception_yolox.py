@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
+from backend import models
 from backend.ingest.frames import PosedFrame
+from backend.models import ModelsConfig
 from backend.perception import yolox
 from backend.perception.support_plane import SupportPlaneConfig
 from backend.perception.depth_segments import (
@@ -82,21 +85,24 @@ def test_letterbox_pads_with_114_at_bottom_right():
 
 
 def test_model_path_resolution(tmp_path, monkeypatch):
-    monkeypatch.delenv(yolox.ENV_MODEL_PATH, raising=False)
-    with pytest.raises(FileNotFoundError, match="model_path"):
-        yolox.resolve_model_path(YoloxConfig(model_path=str(tmp_path / "none.onnx")))
+    monkeypatch.delenv(models.ENV_YOLOX_ONNX, raising=False)
+    with pytest.raises(models.ModelNotFound, match="--models.yolox-onnx points to .*none.onnx"):
+        models.yolox_onnx(ModelsConfig(yolox_onnx=str(tmp_path / "none.onnx")))
     env_file = tmp_path / "env.onnx"
     env_file.write_bytes(b"x")
-    monkeypatch.setenv(yolox.ENV_MODEL_PATH, str(env_file))
-    assert yolox.resolve_model_path(YoloxConfig()) == env_file
-    monkeypatch.delenv(yolox.ENV_MODEL_PATH)
+    monkeypatch.setenv(models.ENV_YOLOX_ONNX, str(env_file))
+    assert models.yolox_onnx(ModelsConfig()) == env_file
+    monkeypatch.delenv(models.ENV_YOLOX_ONNX)
     # A verified file already in the cache is used without any download.
     payload = b"cached model"
     digest = hashlib.sha256(payload).hexdigest()
     cached = tmp_path / f"yolox_nano-{digest[:12]}.onnx"
     cached.write_bytes(payload)
-    cfg = YoloxConfig(cache_dir=str(tmp_path), sha256=digest, download_url="http://127.0.0.1:9/never")
-    assert yolox.resolve_model_path(cfg) == cached
+    entry = replace(models.YOLOX_NANO, sha256=digest, url="http://127.0.0.1:9/yolox_nano.onnx")
+    assert models.yolox_onnx(ModelsConfig(cache_dir=str(tmp_path)), entry) == cached
+    # Nothing local and no download: one error naming both ways to give the file.
+    with pytest.raises(models.ModelNotFound, match=r"set --models.yolox-onnx PATH or \$RAG3DSG_YOLOX_ONNX"):
+        models.yolox_onnx(ModelsConfig(cache_dir=str(tmp_path / "empty")), entry)
 
 
 def test_download_rejects_wrong_checksum(tmp_path):
@@ -104,9 +110,9 @@ def test_download_rejects_wrong_checksum(tmp_path):
     src.write_bytes(b"not the model")
     dest = tmp_path / "cache" / "m.onnx"
     with pytest.raises(ValueError, match="sha256"):
-        yolox.download_verified(src.as_uri(), "0" * 64, dest)
+        models.download_verified(src.as_uri(), "0" * 64, dest)
     assert not dest.exists() and list(dest.parent.iterdir()) == []
-    good = yolox.download_verified(src.as_uri(), hashlib.sha256(b"not the model").hexdigest(), dest)
+    good = models.download_verified(src.as_uri(), hashlib.sha256(b"not the model").hexdigest(), dest)
     assert good.read_bytes() == b"not the model"
 
 
@@ -121,7 +127,7 @@ def test_bad_config_values():
 
 def test_yolox_on_7scenes_frame0(team_shared):
     model = team_shared / "models" / "yolox_nano.onnx"
-    detector = YoloxDetector(YoloxConfig(model_path=str(model)))
+    detector = YoloxDetector(models=ModelsConfig(yolox_onnx=str(model)))
     frame = _seven_scenes_frame(team_shared / "data" / "7scenes-redkitchen")
     dets = detector.detect(frame.rgb)
     best = {}
@@ -133,7 +139,7 @@ def test_yolox_on_7scenes_frame0(team_shared):
     x0, y0, x1, y1 = cup.box_xyxy  # the mug on the table, upper middle of the image
     assert 340 < (x0 + x1) / 2 < 430 and 150 < (y0 + y1) / 2 < 220
 
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model)), rgbd_segments=True),
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(rgbd_segments=True),
                                   detector=detector)
     segments = segmenter.segment(frame)
     labelled = {d.label for d in segments if d.label}
@@ -146,7 +152,7 @@ def test_yolox_on_7scenes_frame0(team_shared):
     assert cup_det.mask.sum() > 300 and cup_depth.max() - cup_depth.min() < 0.3
     assert any(d.label is None and d.source == "rgbd-segments" for d in segments)
     # By default only the detector's objects: every segment is labelled.
-    default = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model))), detector=detector)
+    default = DetectorSegmenter(DetectorSegmenterConfig(), detector=detector)
     assert all(d.label for d in default.segment(frame))
 
 
@@ -303,7 +309,7 @@ def test_missing_onnxruntime_message(monkeypatch):
 
     monkeypatch.setattr(builtins, "__import__", no_ort)
     with pytest.raises(ImportError, match=r"rag3dsg\[models\]"):
-        YoloxDetector(YoloxConfig(model_path=__file__))
+        YoloxDetector(models=ModelsConfig(yolox_onnx=__file__))
 
 
 def test_rgbd_segments_wider_than_the_extent_limit_are_dropped():

@@ -20,7 +20,7 @@ import pytest
 from backend.mapping.downsample import SampleConfig
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.perception.depth_segments import DetectorSegmenter, DetectorSegmenterConfig
-from backend.perception.yolox import YoloxConfig
+from backend.models import ModelsConfig
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig
 from backend.semantics.lexicon import is_abstention
 from backend.semantics.providers import ImageQuery
@@ -139,7 +139,7 @@ def _coco_of(category: str, name: str) -> str | None:
 @lru_cache(maxsize=1)
 def _crop_rows(root: Path, model: Path, rgbd_segments: bool) -> tuple[CropRow, ...]:
     cats = categories(root)
-    segmenter = DetectorSegmenter(DetectorSegmenterConfig(yolox=YoloxConfig(model_path=str(model)), rgbd_segments=rgbd_segments))
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(rgbd_segments=rgbd_segments), models=ModelsConfig(yolox_onnx=str(model)))
     rows = []
     for name in ADT_FRAMES:
         frame, instance = load_upright(root, name)
@@ -226,8 +226,9 @@ def test_adt_rotation_keeps_world_points(team_shared):
 def test_adt_captioner_per_crop_accuracy(team_shared, rgbd_segments):
     root, model = _paths(team_shared)
     rows = _crop_rows(root, model, rgbd_segments)
-    default = DetectorCaptioner(DetectorCaptionerConfig(yolox=YoloxConfig(model_path=str(model))))
-    redetect = DetectorCaptioner(DetectorCaptionerConfig(yolox=YoloxConfig(model_path=str(model)), use_detector_label=False))
+    models = ModelsConfig(yolox_onnx=str(model))
+    default = DetectorCaptioner(DetectorCaptionerConfig(), models=models)
+    redetect = DetectorCaptioner(DetectorCaptionerConfig(use_detector_label=False), models=models)
     log: list[str] = []
     ours = _score(rows, default, log)
     old = _score(rows, redetect)

@@ -19,7 +19,7 @@ from backend.mapping.downsample import SampleConfig
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.mapping.objects import MapObject
 from backend.perception.depth_segments import DetectorSegmenter, DetectorSegmenterConfig
-from backend.perception.yolox import YoloxConfig
+from backend.models import ModelsConfig
 from backend.pipeline import BuildConfig, build_graph
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig, RuleBackgroundJudge
@@ -47,8 +47,7 @@ def kitchen_capture(tmp_path_factory) -> Path:
 def kitchen_build_config(capture: Path, out: Path, team_shared: Path, **ingest) -> BuildConfig:
     config = BuildConfig(capture=capture, out=out)
     model = str(team_shared / "models" / "yolox_nano.onnx")
-    config.perception.yolox_depth.yolox.model_path = model
-    config.providers.detector_captioner.yolox.model_path = model
+    config.models.yolox_onnx = model  # one knob: the segmenter and the captioner both ask the registry
     for key, value in ingest.items():
         setattr(config.ingest, key, value)
     return config
@@ -102,8 +101,8 @@ def frame_zero_objects(team_shared: Path, rgbd_segments: bool = False) -> list[M
     class-agnostic RGB-D segments) as one-view objects. Their embeddings are a fixed vector: the
     embedder is not under test here."""
     frame = frame_zero(team_shared)
-    yolox = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
-    detections = DetectorSegmenter(DetectorSegmenterConfig(yolox=yolox, rgbd_segments=rgbd_segments)).segment(frame)
+    models = ModelsConfig(yolox_onnx=str(team_shared / "models" / "yolox_nano.onnx"))
+    detections = DetectorSegmenter(DetectorSegmenterConfig(rgbd_segments=rgbd_segments), models=models).segment(frame)
     for d in detections:
         d.embedding = np.ones(8, np.float32) / np.sqrt(8)
     local = extract_local_objects(frame, detections, LocalExtractionConfig(), SampleConfig())
@@ -114,9 +113,9 @@ def test_a_real_crop_detected_as_a_chair_is_captioned_chair(team_shared):
     objects = frame_zero_objects(team_shared)
     chairs = [o for o in objects if o.crops[0].label == "chair"]
     assert chairs, [o.crops[0].label for o in objects]
-    model = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
-    captioner = DetectorCaptioner(DetectorCaptionerConfig(yolox=model))
-    again = DetectorCaptioner(DetectorCaptionerConfig(yolox=model, use_detector_label=False), detector=captioner.detector)
+    models = ModelsConfig(yolox_onnx=str(team_shared / "models" / "yolox_nano.onnx"))
+    captioner = DetectorCaptioner(DetectorCaptionerConfig(), models=models)
+    again = DetectorCaptioner(DetectorCaptionerConfig(use_detector_label=False), detector=captioner.detector)
     for chair in chairs:
         query = crop_queries(chair, 1)[0]
         assert query.detector_label == "chair" and query.detector_score > 0.3
@@ -127,8 +126,8 @@ def test_a_real_crop_detected_as_a_chair_is_captioned_chair(team_shared):
 
 def test_a_real_node_whose_answers_all_abstain_is_not_object_with_reliability_one(team_shared):
     objects = [o for o in frame_zero_objects(team_shared, rgbd_segments=True) if o.crops[0].label is None]
-    model = YoloxConfig(model_path=str(team_shared / "models" / "yolox_nano.onnx"))
-    providers = SemanticProviders(DetectorCaptioner(DetectorCaptionerConfig(yolox=model)), RuleBackgroundJudge(),
+    models = ModelsConfig(yolox_onnx=str(team_shared / "models" / "yolox_nano.onnx"))
+    providers = SemanticProviders(DetectorCaptioner(DetectorCaptionerConfig(), models=models), RuleBackgroundJudge(),
                                   RuleCaptionMerger(), GeometricRelationJudge())
     abstaining = 0
     for obj in objects:

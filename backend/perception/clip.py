@@ -1,19 +1,19 @@
 """CLIP through open_clip: the real embedder (image tower on mask crops, text tower for queries).
 
 For the users' GPU servers (`pip install 'rag3dsg[gpu]'`). The weights come from a local
-checkpoint file (`ClipConfig.checkpoint`) or from open_clip's pretrained tag, which open_clip
+checkpoint file (`--models.clip-checkpoint`, backend/models.py) or from open_clip's pretrained tag, which open_clip
 downloads and caches on the user's machine.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from backend.ingest.frames import PosedFrame
+from backend.models import ModelsConfig, clip_checkpoint
 from backend.perception.base import Detection, Embedder
 
 
@@ -24,9 +24,7 @@ class ClipConfig:
     model_name: str = "ViT-H-14"
     """open_clip architecture name (ConceptGraphs uses ViT-H-14)."""
     pretrained: str = "laion2b_s32b_b79k"
-    """open_clip pretrained tag, downloaded by open_clip; ignored when checkpoint is set."""
-    checkpoint: Optional[str] = None
-    """Local weights file for model_name; None: use the pretrained tag."""
+    """open_clip pretrained tag, downloaded by open_clip; ignored when --models.clip-checkpoint is set."""
     device: str = "cuda"
     """torch device ("cuda", "cuda:1", "cpu")."""
     crop_padding: float = 0.1
@@ -72,16 +70,13 @@ class ClipEmbedder(Embedder):
 
     name = "clip"
 
-    def __init__(self, config: Optional[ClipConfig] = None):
+    def __init__(self, config: Optional[ClipConfig] = None, models: Optional[ModelsConfig] = None):
+        """`models`: where local weights are (the build's `models.clip_checkpoint`; None there: the pretrained tag)."""
         self.config = config or ClipConfig()
         open_clip, torch = _import_open_clip()
         self._torch = torch
-        weights = self.config.pretrained
-        if self.config.checkpoint:
-            path = Path(self.config.checkpoint).expanduser()
-            if not path.is_file():
-                raise FileNotFoundError(f"CLIP checkpoint {path} is not a file")
-            weights = str(path)
+        checkpoint = clip_checkpoint(models)
+        weights = str(checkpoint) if checkpoint is not None else self.config.pretrained
         model, _, preprocess = open_clip.create_model_and_transforms(
             self.config.model_name, pretrained=weights, device=self.config.device
         )

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from backend.ingest.frames import PosedFrame
+from backend.models import ModelsConfig
 from backend.perception.base import Detection, Segmenter
 from backend.perception.support_plane import SupportPlaneConfig, cut_support_plane
 from backend.perception.yolox import BoxDetection, YoloxConfig
@@ -332,7 +333,7 @@ class DetectorSegmenterConfig:
     """The embedded default segmenter: YOLOX boxes refined with depth, plus RGB-D segments."""
 
     yolox: YoloxConfig = field(default_factory=YoloxConfig)
-    """The detector."""
+    """The detector's filtering (its ONNX file: --models.yolox-onnx, backend/models.py)."""
     refine: DepthRefineConfig = field(default_factory=DepthRefineConfig)
     """Box-to-mask refinement."""
     segments: RgbdSegmentConfig = field(default_factory=RgbdSegmentConfig)
@@ -354,12 +355,14 @@ class DetectorSegmenter(Segmenter):
 
     name = "yolox+depth"
 
-    def __init__(self, config: Optional[DetectorSegmenterConfig] = None, detector: Optional[BoxDetector] = None):
+    def __init__(self, config: Optional[DetectorSegmenterConfig] = None, detector: Optional[BoxDetector] = None,
+                 models: Optional[ModelsConfig] = None):
+        """`models`: where the YOLOX ONNX file is (the build's `models`), for the detector built when none is given."""
         self.config = config or DetectorSegmenterConfig()
         if detector is None:
             from backend.perception.yolox import YoloxDetector
 
-            detector = YoloxDetector(self.config.yolox)
+            detector = YoloxDetector(self.config.yolox, models)
         self.detector = detector
         self._skipped: Counter = Counter()
 

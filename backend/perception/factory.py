@@ -3,11 +3,14 @@
 | name               | role      | what it is                                                   |
 | ------------------ | --------- | ------------------------------------------------------------ |
 | "yolox+depth"      | segmenter | embedded CPU default: YOLOX-Nano boxes refined with depth + RGB-D segments |
-| "sam"              | segmenter | Segment Anything (checkpoint path; GPU server, rag3dsg[gpu])  |
+| "sam"              | segmenter | Segment Anything (--models.sam-checkpoint; GPU server, rag3dsg[gpu]) |
 | "simulated"        | segmenter | ground-truth masks of the synthetic world, with noise         |
 | "appearance+label" | embedder  | embedded CPU default: MiniLM(label) + colour histogram        |
 | "clip"             | embedder  | open_clip image tower (GPU server, rag3dsg[gpu])              |
 | "simulated"        | embedder  | ground-truth-derived vectors with noise (synthetic world only) |
+
+Every model file comes from the registry (backend/models.py): the factories pass the build's
+`models` config to the provider they build.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
+from backend.models import ModelsConfig
 from backend.perception.base import Embedder, Segmenter
 from backend.perception.clip import ClipConfig
 from backend.perception.depth_segments import DetectorSegmenterConfig
@@ -37,7 +41,7 @@ class PerceptionConfig:
     yolox_depth: DetectorSegmenterConfig = field(default_factory=DetectorSegmenterConfig)
     """Settings of the "yolox+depth" segmenter."""
     sam: SamConfig = field(default_factory=SamConfig)
-    """Settings of the "sam" segmenter (its checkpoint must be set to use it)."""
+    """Settings of the "sam" segmenter (--models.sam-checkpoint must be set to use it)."""
     simulated_segmenter: SimulatedSegmenterConfig = field(default_factory=SimulatedSegmenterConfig)
     """Settings of the "simulated" segmenter."""
     appearance_label: AppearanceLabelConfig = field(default_factory=AppearanceLabelConfig)
@@ -54,16 +58,18 @@ class PerceptionConfig:
             raise ValueError(f"embedder must be one of {EMBEDDERS}, got {self.embedder!r}")
 
 
-def make_segmenter(config: PerceptionConfig, world: Optional[WorldSource] = None) -> Segmenter:
-    """The configured segmenter; `world` (World or world.json path) is used by "simulated" only."""
+def make_segmenter(config: PerceptionConfig, world: Optional[WorldSource] = None,
+                   models: Optional[ModelsConfig] = None) -> Segmenter:
+    """The configured segmenter; `world` (World or world.json path) is used by "simulated" only;
+    `models`: where the model files are (the build's `models`; the registry's defaults when None)."""
     if config.segmenter == "yolox+depth":
         from backend.perception.depth_segments import DetectorSegmenter
 
-        return DetectorSegmenter(config.yolox_depth)
+        return DetectorSegmenter(config.yolox_depth, models=models)
     if config.segmenter == "sam":
         from backend.perception.sam import SamSegmenter
 
-        return SamSegmenter(config.sam)
+        return SamSegmenter(config.sam, models)
     if config.segmenter == "simulated":
         from backend.perception.simulated import SimulatedSegmenter
 
@@ -71,16 +77,18 @@ def make_segmenter(config: PerceptionConfig, world: Optional[WorldSource] = None
     raise ValueError(f"segmenter must be one of {SEGMENTERS}, got {config.segmenter!r}")
 
 
-def make_embedder(config: PerceptionConfig, world: Optional[WorldSource] = None) -> Embedder:
-    """The configured embedder; "simulated" needs `world` (the capture's World or world.json path)."""
+def make_embedder(config: PerceptionConfig, world: Optional[WorldSource] = None,
+                  models: Optional[ModelsConfig] = None) -> Embedder:
+    """The configured embedder; "simulated" needs `world` (the capture's World or world.json path);
+    `models`: where the model files are (the build's `models`; the registry's defaults when None)."""
     if config.embedder == "appearance+label":
         from backend.perception.embedding import AppearanceLabelEmbedder
 
-        return AppearanceLabelEmbedder(config.appearance_label)
+        return AppearanceLabelEmbedder(config.appearance_label, models=models)
     if config.embedder == "clip":
         from backend.perception.clip import ClipEmbedder
 
-        return ClipEmbedder(config.clip)
+        return ClipEmbedder(config.clip, models)
     if config.embedder == "simulated":
         if world is None:
             raise ValueError('the "simulated" embedder needs the world of the capture (a World or a world.json path)')

@@ -8,11 +8,12 @@ sam_vit_h_4b8939.pth downloaded from the segment-anything project). Masks are cl
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from backend.ingest.frames import PosedFrame
+from backend.models import ModelsConfig, sam_checkpoint
 from backend.perception.base import Detection, Segmenter
 
 SAM_MODEL_TYPES = ("vit_h", "vit_l", "vit_b")
@@ -20,10 +21,9 @@ SAM_MODEL_TYPES = ("vit_h", "vit_l", "vit_b")
 
 @dataclass
 class SamConfig:
-    """SAM's checkpoint and the automatic mask generator's settings (segment-anything's names)."""
+    """The automatic mask generator's settings (segment-anything's names); the checkpoint is
+    --models.sam-checkpoint (backend/models.py)."""
 
-    checkpoint: str = ""
-    """Path to a SAM checkpoint (.pth), e.g. sam_vit_h_4b8939.pth; required."""
     model_type: str = "vit_h"
     """Backbone of the checkpoint: vit_h, vit_l or vit_b."""
     device: str = "cuda"
@@ -91,13 +91,10 @@ class SamSegmenter(Segmenter):
 
     name = "sam"
 
-    def __init__(self, config: SamConfig):
+    def __init__(self, config: SamConfig, models: Optional[ModelsConfig] = None):
+        """`models`: where the checkpoint is (the build's `models.sam_checkpoint`)."""
         self.config = config
-        if not config.checkpoint:
-            raise ValueError("SamConfig.checkpoint is empty: give the path of a SAM checkpoint (.pth)")
-        checkpoint = Path(config.checkpoint).expanduser()
-        if not checkpoint.is_file():
-            raise FileNotFoundError(f"SAM checkpoint {checkpoint} is not a file")
+        checkpoint = sam_checkpoint(models)
         sa = _import_segment_anything()
         model = sa.sam_model_registry[config.model_type](checkpoint=str(checkpoint))
         model.to(device=config.device)

@@ -1,9 +1,9 @@
 """YOLOX-Nano object detector (COCO, 80 classes) through onnxruntime on the CPU.
 
-The embedded default detector: no model hub, no GPU. The ONNX file comes from, in order,
-`YoloxConfig.model_path`, the environment variable RAG3DSG_YOLOX_ONNX, or a download from
-`YoloxConfig.download_url` that is verified against `YoloxConfig.sha256` and cached in
-`YoloxConfig.cache_dir` (default `$XDG_CACHE_HOME/rag3dsg/models`, i.e. `~/.cache/rag3dsg/models`).
+The embedded default detector: no model hub, no GPU. The ONNX file comes from the model registry
+(backend/models.py, `yolox_onnx`): `--models.yolox-onnx`, the environment variable
+RAG3DSG_YOLOX_ONNX, or a download verified against the registry's SHA-256 and cached in
+`--models.cache-dir` (default `$XDG_CACHE_HOME/rag3dsg/models`, i.e. `~/.cache/rag3dsg/models`).
 
 The network takes a 1x3x416x416 float32 BGR image in 0..255, letterboxed with pad value 114 and
 not normalised; it outputs 1 x N x 85 rows (x, y, w, h relative to the grids of strides 8, 16 and
@@ -12,19 +12,13 @@ not normalised; it outputs 1 x N x 85 rows (x, y, w, h relative to the grids of 
 
 from __future__ import annotations
 
-import hashlib
-import os
-import tempfile
-import urllib.request
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Optional
 
 import cv2
 import numpy as np
 
-ENV_MODEL_PATH = "RAG3DSG_YOLOX_ONNX"
-"""Environment variable naming a local yolox_nano.onnx; used when the config gives no path."""
+from backend.models import ModelsConfig, yolox_onnx
 
 COCO_CLASSES: tuple[str, ...] = (
     "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat",
@@ -44,25 +38,10 @@ STRIDES: tuple[int, ...] = (8, 16, 32)
 PAD_VALUE = 114
 
 
-def default_cache_dir() -> Path:
-    """`$XDG_CACHE_HOME/rag3dsg/models`, or `~/.cache/rag3dsg/models` when XDG_CACHE_HOME is unset."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "rag3dsg" / "models"
-
-
 @dataclass
 class YoloxConfig:
-    """Where the YOLOX-Nano ONNX file comes from and how its detections are filtered."""
+    """How YOLOX-Nano's detections are filtered (its ONNX file comes from the model registry, backend/models.py)."""
 
-    model_path: Optional[str] = None
-    """Local yolox_nano.onnx. None: use $RAG3DSG_YOLOX_ONNX, else download into cache_dir."""
-    download_url: str = "https://github.com/Megvii-BaseDetection/YOLOX/releases/download/0.1.1rc0/yolox_nano.onnx"
-    """Where to fetch the ONNX file when no local path is given (on the user's machine only)."""
-    sha256: str = "c789161ed43c8269fcd4e67c67eeeb4e80c622da2eb296a20bc6007bd18a0b7d"
-    """Expected SHA-256 of the downloaded file (Megvii's 0.1.1rc0 release asset, 3,659,407 bytes);
-    a download with another digest is rejected. Change it together with download_url."""
-    cache_dir: Optional[str] = None
-    """Download cache. None: $XDG_CACHE_HOME/rag3dsg/models (~/.cache/rag3dsg/models)."""
     input_size: int = 416
     """Square network input side in pixels (YOLOX-Nano: 416)."""
     score_threshold: float = 0.3
@@ -104,55 +83,6 @@ class BoxDetection:
     @property
     def label(self) -> str:
         return COCO_CLASSES[self.class_id]
-
-
-def sha256_of(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def download_verified(url: str, sha256: str, dest: Path, timeout_s: float = 60.0) -> Path:
-    """Fetch `url` into `dest` atomically, refusing it unless its SHA-256 equals `sha256`."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=dest.name + ".", suffix=".part", dir=dest.parent)
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "wb") as out, urllib.request.urlopen(url, timeout=timeout_s) as response:
-            while chunk := response.read(1 << 20):
-                out.write(chunk)
-        actual = sha256_of(tmp)
-        if actual != sha256.lower():
-            raise ValueError(f"download from {url} has sha256 {actual}, expected {sha256}; not using it")
-        os.replace(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return dest
-
-
-def resolve_model_path(config: YoloxConfig) -> Path:
-    """The local ONNX file to load: config path, then $RAG3DSG_YOLOX_ONNX, then the verified cache."""
-    explicit = config.model_path or os.environ.get(ENV_MODEL_PATH)
-    if explicit:
-        path = Path(explicit).expanduser()
-        if not path.is_file():
-            source = "YoloxConfig.model_path" if config.model_path else f"${ENV_MODEL_PATH}"
-            raise FileNotFoundError(f"{source} points to {path}, which is not a file")
-        return path
-    cache = Path(config.cache_dir).expanduser() if config.cache_dir else default_cache_dir()
-    cached = cache / f"yolox_nano-{config.sha256[:12]}.onnx"
-    if cached.is_file() and sha256_of(cached) == config.sha256.lower():
-        return cached
-    try:
-        return download_verified(config.download_url, config.sha256, cached)
-    except OSError as exc:
-        # FileNotFoundError: the command lines report it as one line, not a traceback.
-        raise FileNotFoundError(
-            f"no local YOLOX-Nano model and the download from {config.download_url} failed ({exc}); give a local "
-            f"file with --perception.yolox-depth.yolox.model-path FILE (YoloxConfig.model_path) or ${ENV_MODEL_PATH}"
-        ) from exc
 
 
 def letterbox(bgr: np.ndarray, size: int) -> tuple[np.ndarray, float]:
@@ -222,7 +152,8 @@ def postprocess(
 class YoloxDetector:
     """YOLOX-Nano on onnxruntime's CPU provider: RGB image -> COCO boxes (see the module docs)."""
 
-    def __init__(self, config: Optional[YoloxConfig] = None):
+    def __init__(self, config: Optional[YoloxConfig] = None, models: Optional[ModelsConfig] = None):
+        """`models`: where the ONNX file is (the build's `models`; the registry's defaults when None)."""
         self.config = config or YoloxConfig()
         try:
             import onnxruntime as ort
@@ -230,7 +161,7 @@ class YoloxDetector:
             raise ImportError(
                 "the YOLOX detector needs onnxruntime: pip install 'rag3dsg[models]'"
             ) from exc
-        self.model_path = resolve_model_path(self.config)
+        self.model_path = yolox_onnx(models)
         options = ort.SessionOptions()
         options.intra_op_num_threads = self.config.num_threads
         options.inter_op_num_threads = 1

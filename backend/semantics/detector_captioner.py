@@ -30,6 +30,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from backend.models import ModelsConfig
 from backend.perception.yolox import BoxDetection, YoloxConfig
 from backend.semantics.providers import BackgroundJudge, Captioner, ImageQuery
 
@@ -45,7 +46,7 @@ class DetectorCaptionerConfig:
     """How detector boxes become a caption."""
 
     yolox: YoloxConfig = field(default_factory=YoloxConfig)
-    """The YOLOX-Nano detector built when none is injected."""
+    """The filtering of the YOLOX-Nano detector built when none is injected (its ONNX file: --models.yolox-onnx)."""
     min_mask_iou: float = 0.3
     """Least intersection-over-union of a box with the query's mask for the box to name it, 0..1."""
     use_detector_label: bool = True
@@ -96,12 +97,14 @@ class DetectorCaptioner(Captioner):
 
     name = "yolox-captioner"
 
-    def __init__(self, config: DetectorCaptionerConfig | None = None, detector: BoxDetector | None = None) -> None:
+    def __init__(self, config: DetectorCaptionerConfig | None = None, detector: BoxDetector | None = None,
+                 models: ModelsConfig | None = None) -> None:
+        """`models`: where the YOLOX ONNX file is (the build's `models`), for the detector built when none is given."""
         self.config = config if config is not None else DetectorCaptionerConfig()
         if detector is None:
             from backend.perception.yolox import YoloxDetector  # onnxruntime: the 'models' extra
 
-            detector = YoloxDetector(self.config.yolox)
+            detector = YoloxDetector(self.config.yolox, models)
         self.detector = detector
 
     def _detect(self, rgb: np.ndarray) -> list[BoxDetection]:

@@ -17,7 +17,7 @@ from typing import Literal, Optional
 from backend.edges.candidates import EdgeCandidateConfig
 from backend.edges.geometric_rules import GeometricRelationJudge, GeometricRuleConfig
 from backend.llm.client import ChatClientConfig
-from backend.perception.embedding import TextEncoderConfig
+from backend.models import ModelsConfig
 from backend.semantics.caption_rules import RuleCaptionMerger, RuleMergerConfig
 from backend.semantics.detector_captioner import DetectorCaptionerConfig
 from backend.semantics.providers import BackgroundJudge, CaptionMerger, Captioner, ProviderUsage, RelationJudge
@@ -38,7 +38,7 @@ class SemanticProvidersConfig:
     simulated_vlm: SimulatedVlmConfig = field(default_factory=SimulatedVlmConfig)
     """The simulated VLM's confusion model."""
     detector_captioner: DetectorCaptionerConfig = field(default_factory=DetectorCaptionerConfig)
-    """The embedded captioner (YOLOX-Nano; its model path, or RAG3DSG_YOLOX_ONNX)."""
+    """The embedded captioner (YOLOX-Nano; its ONNX file is --models.yolox-onnx or $RAG3DSG_YOLOX_ONNX)."""
     vlm_endpoint: ChatClientConfig = field(default_factory=ChatClientConfig)
     """The VLM endpoint (GPT-4o by default; vLLM serving LLaVA or Ollama through base_url)."""
     separate_llm_endpoint: bool = False
@@ -49,8 +49,6 @@ class SemanticProvidersConfig:
     """The rule engine's settings."""
     geometric: GeometricRuleConfig = field(default_factory=GeometricRuleConfig)
     """The geometric relation judge's tolerances (its reach of "near" is the build's edge candidate threshold)."""
-    text: TextEncoderConfig = field(default_factory=TextEncoderConfig)
-    """The text encoder (all-MiniLM-L6-v2) that compares captions."""
 
     def __post_init__(self) -> None:
         for role, value, allowed in (("vlm", self.vlm, ("embedded", "simulated", "endpoint")),
@@ -96,10 +94,12 @@ class SemanticProviders:
 
 
 def make_providers(config: SemanticProvidersConfig, world: Optional[World] = None,
-                   edges: Optional[EdgeCandidateConfig] = None, delta_sample: Optional[float] = None) -> SemanticProviders:
+                   edges: Optional[EdgeCandidateConfig] = None, delta_sample: Optional[float] = None,
+                   models: Optional[ModelsConfig] = None) -> SemanticProviders:
     """The providers `config` names; "simulated" needs the capture's synthetic world. `edges` and
     `delta_sample`: the build's candidate threshold (BuildConfig.edges, fusion.sample.delta_sample),
-    which the geometric judge uses as the reach of "near" (defaults when None)."""
+    which the geometric judge uses as the reach of "near"; `models`: where the model files are
+    (the build's `models`); defaults when None."""
     clients = []
     vlm_client = llm_client = None
     if "endpoint" in (config.vlm, config.llm, config.relations):
@@ -120,7 +120,7 @@ def make_providers(config: SemanticProvidersConfig, world: Optional[World] = Non
     elif config.vlm == "embedded":
         from backend.semantics.detector_captioner import DetectorCaptioner, RuleBackgroundJudge
 
-        captioner, background = DetectorCaptioner(config.detector_captioner), RuleBackgroundJudge()
+        captioner, background = DetectorCaptioner(config.detector_captioner, models=models), RuleBackgroundJudge()
     else:
         from backend.semantics.endpoint_providers import EndpointBackgroundJudge, EndpointCaptioner
 

@@ -79,8 +79,9 @@ def recover_command(args: Sequence[str]) -> int:
         if item.already_complete:
             print(f"{item.source}: complete, " + (f"copied to {item.output}" if item.output else "nothing to recover"))
         else:
-            print(f"{item.source} -> {item.output}: kept {item.message_count} messages in {item.chunks_kept} chunks, "
-                  f"dropped a {item.truncated_tail_bytes}-byte unfinished tail ({item.stop_reason})")
+            tail = (f", dropped a {item.truncated_tail_bytes}-byte unfinished tail ({item.stop_reason})"
+                    if item.truncated_tail_bytes else "")
+            print(f"{item.source} -> {item.output}: kept {item.message_count} messages in {item.chunks_kept} chunks{tail}")
             for skipped in item.chunks_skipped:
                 print(f"  skipped a damaged chunk, {skipped}")
     if report.metadata_path:

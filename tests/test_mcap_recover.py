@@ -333,3 +333,23 @@ def test_a_pause_written_before_a_crash_survives_recover(tmp_path):
     recover(crashed)
     (pause,) = capture_info(crashed).image_pauses
     assert pause.to_dict() == recorder.stats().image_pauses[0].to_dict()
+
+
+def test_a_finished_file_with_a_damaged_chunk_is_rewritten_without_it_not_copied_as_complete(tmp_path, capsys):
+    """A file with its footer used to count as complete: recover copied the bad chunk along and
+    counted its messages from the summary's statistics."""
+    from tests.test_ingest_capture import _flip_bytes_in_a_middle_chunk
+
+    def count_messages(path: Path) -> int:
+        return sum(1 for _ in make_reader(open(path, "rb")).iter_messages(log_time_order=False))
+
+    recorder, plan = record_capture(tmp_path / "robot", chunk_size_bytes=64 * 1024)
+    (file,) = sorted(recorder.capture_dir.glob("*.mcap"))
+    intact = count_messages(file)
+    _flip_bytes_in_a_middle_chunk(file)
+    assert edge_agent(["recover", str(recorder.capture_dir), "--out", str(tmp_path / "copy")]) == 0
+    printed = capsys.readouterr().out
+    assert "skipped a damaged chunk" in printed and "complete, copied" not in printed and "unfinished tail" not in printed
+    (recovered,) = sorted((tmp_path / "copy" / recorder.capture_dir.name).glob("*.mcap"))
+    kept = count_messages(recovered)
+    assert 0 < kept < intact and f"kept {kept} messages" in printed

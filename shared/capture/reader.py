@@ -55,6 +55,20 @@ def has_summary(path: Path) -> bool:
         return False
 
 
+def is_intact(path: Path) -> bool:
+    """True when the file was finished (`has_summary`) and every chunk's CRC holds: reads it all."""
+    if not has_summary(path):
+        return False
+    bad: list[BadChunk] = []
+    try:
+        with open(path, "rb") as stream:
+            for _ in iter_checked_messages(stream, path, bad.append):
+                pass
+    except DamagedMcapError:
+        return False
+    return not bad
+
+
 class DamagedMcapError(ValueError):
     """An MCAP file whose record framing is damaged (the magic, or a record's length past the end of
     the file): the records after that point cannot be found."""

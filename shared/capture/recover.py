@@ -39,7 +39,7 @@ from mcap.writer import CompressionType, Writer
 
 from shared.capture.layout import METADATA_FILE, RECOVERED_SUFFIX, capture_order, is_capture_member, recovered_name
 from shared.capture.metadata import FileRecord, TopicRecord, read_custom_data, write_capture_metadata
-from shared.capture.reader import has_summary
+from shared.capture.reader import has_summary, is_intact
 
 log = logging.getLogger(__name__)
 
@@ -170,6 +170,8 @@ def recover_file(source: Path, output: Path) -> FileRecovery:
                     copier.header = record
                 elif isinstance(record, (DataEnd, Footer)):
                     result.stop_reason = ""
+                    if isinstance(record, Footer):
+                        good_end = size  # only the closing magic follows: a finished file has no tail to drop
                 for item in inner:
                     copier.add(item)
         copier.finish()
@@ -291,7 +293,7 @@ def _recover_capture_into(capture: Path, sources: list[Path], out_dir: Path) -> 
     target.mkdir(parents=True, exist_ok=True)
     report = RecoveryReport()
     for source in sources:
-        if has_summary(source):
+        if is_intact(source):
             copy = target / source.name
             _copy(source, copy)
             item = _describe_existing(copy)
@@ -339,7 +341,7 @@ def rebuild_metadata(capture_dir: Path, report: RecoveryReport, custom_data: dic
 
 
 def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
-    if has_summary(source):
+    if is_intact(source):
         log.info("%s is complete; nothing to recover", source)
         return _describe_existing(source)
     target = output or source.with_name(recovered_name(source))
@@ -351,7 +353,7 @@ def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
 def _describe_existing(source: Path) -> FileRecovery:
     """A FileRecovery for a file that needs none (or whose recovery was already written)."""
     recovered = source.with_name(recovered_name(source))
-    if not has_summary(source):
+    if not is_intact(source):
         if recovered.exists() and has_summary(recovered):
             return FileRecovery(source=source, output=recovered)
         return recover_file(source, recovered)

@@ -195,7 +195,7 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
                         "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
                         "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir",
                         str(tmp_path / "cache"), "--providers.vlm-endpoint.timeout-s", "0.3",
-                        "--providers.vlm-endpoint.max-retries", "1", "--providers.vlm-endpoint.initial-backoff-s", "0.01",
+                        "--providers.vlm-endpoint.max-retries", "0", "--providers.vlm-endpoint.initial-backoff-s", "0.01",
                         "--providers.vlm-endpoint.max-backoff-s", "0.01", "--viz.no-enabled",
                         "--maintenance.min-observations", "1", "--out", str(tmp_path / "run")])
     assert code == 0
@@ -203,9 +203,12 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert graph["nodes"]
     kinds = {kind for counts in metrics["provider_failures"].values() for kind in counts}
-    # One retry each: a 500, 429 or timeout counts when its retry fails the same way (a seeded draw).
-    assert {"endpoint error: not a chat completion", "empty answer", "unusable answer"} <= kinds, kinds
-    assert kinds & {"endpoint error: HTTP 500", "endpoint error: HTTP 429", "endpoint error: timeout"}, kinds
+    # No transport retries here (the retry rules have their own tests), so each of these is counted as
+    # it came; an empty or garbage answer to a JSON role may be mended by its one corrective retry.
+    transport = {"endpoint error: HTTP 500", "endpoint error: HTTP 429", "endpoint error: timeout",
+                 "endpoint error: not a chat completion"}
+    assert failed[0] >= len(failures) and transport <= kinds, (failed[0], kinds)
+    assert kinds <= transport | {"empty answer", "unusable answer"}, kinds
     assert 0 < metrics["failed_share"] < 0.5
     for node in graph["nodes"]:
         assert node["caption"] not in ("", "}{ not json", "}{ garbage") and not (node["caption"] == "unknown" and node["reliability"] > 0)

@@ -1254,8 +1254,8 @@ class AnswerTarget(Target):
             parse_answer,
             parse_caption,
         )
-        from backend.semantics.caption_checks import caption_problem
-        from backend.semantics.providers import INVALID_CAPTION, RELATIONS, UNNAMED_CAPTION, ImageQuery, ObjectSummary
+        from backend.caption_checks import caption_problem
+        from backend.types import INVALID_CAPTION, RELATIONS, UNNAMED_CAPTION, ImageQuery, ObjectSummary
 
         texts = [rng.choice(self.texts) for _ in range(2)]
         for i in range(2):  # a quarter of the answers as a model gives them, so the answered paths run too

@@ -1,4 +1,5 @@
-"""Layering rules, checked on the source: the backend imports nothing from edge_agent.
+"""Layering rules, checked on the source (ARCHITECTURE.md): the backend imports nothing from
+edge_agent; backend/llm/ imports no stage; the shared backend types import nothing of the backend.
 
 The capture format both sides use lives in shared/capture/; the robot side is edge_agent/. Only
 backend/demo.py, which runs the agent and the backend together, may import edge_agent.
@@ -50,3 +51,21 @@ def test_the_rule_names_the_file_and_the_import(tmp_path):
         f"{bad}:5 imports edge_agent.sinks.backfill", f"{bad}:6 imports edge_agent"]
     assert forbidden_imports([bad], "edge_agent", {str(bad)}) == []
     assert forbidden_imports([bad], "edge", set()) == []  # a prefix of a name is not the package
+
+
+STAGES = ("ingest", "perception", "mapping", "semantics", "edges", "graph", "eval", "export", "viz")
+
+
+def test_the_llm_client_imports_no_stage():
+    """backend/llm/ is the lowest layer of the semantics: it may use backend/types.py and the caption
+    rule beside it, never a stage (it used to take its types from backend/semantics/providers.py)."""
+    paths = sorted((REPO / "backend" / "llm").rglob("*.py"))
+    problems = [p for stage in STAGES for p in forbidden_imports(paths, f"backend.{stage}", set())]
+    assert not problems, "backend/llm/ must not import a stage:\n" + "\n".join(problems)
+
+
+def test_the_shared_types_import_nothing_from_the_backend():
+    """backend/types.py and backend/caption_checks.py sit below every stage."""
+    paths = [REPO / "backend" / "types.py", REPO / "backend" / "caption_checks.py"]
+    problems = forbidden_imports(paths, "backend", set())
+    assert not problems, "\n".join(problems)

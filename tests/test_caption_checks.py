@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from backend.semantics.caption_checks import (
+from backend.caption_checks import (
     MAX_CAPTION_CHARS,
     caption_problem,
     context_problem,

@@ -22,7 +22,7 @@ from backend.semantics.caption_rules import (
     RuleMergerConfig,
 )
 from backend.semantics.lexicon import LEXICON_PATH, Lexicon, default_lexicon
-from backend.semantics.providers import INVALID_CAPTION, CaptionMerger
+from backend.types import INVALID_CAPTION, CaptionMerger
 from shared.sim.catalog import CATEGORIES, STRUCTURAL
 
 LEX = default_lexicon()

@@ -15,7 +15,7 @@ from backend.semantics.detector_captioner import (
     box_mask_iou,
     head_noun,
 )
-from backend.semantics.providers import ImageQuery
+from backend.types import ImageQuery
 from tests.doubles.fixed_box_detector import FixedBoxDetector
 
 

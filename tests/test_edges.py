@@ -19,7 +19,7 @@ from backend.edges import (
     candidate_pairs,
     find_candidates,
 )
-from backend.semantics.providers import RELATIONS, ObjectSummary
+from backend.types import RELATIONS, ObjectSummary
 from shared.sim.world import Box, Cylinder, Sphere
 
 

@@ -15,7 +15,7 @@ from backend.semantics.endpoint_providers import (
     EndpointProviders,
     EndpointRelationJudge,
 )
-from backend.semantics.providers import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, ObjectSummary
+from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, ObjectSummary
 from tests.doubles.openai_server import FakeOpenAIServer, Scripted
 
 KEY_ENV = "RAG3DSG_TEST_PROVIDER_KEY"

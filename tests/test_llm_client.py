@@ -24,7 +24,7 @@ from backend.llm import (
 )
 from backend.llm.json_answers import ConsensusReply, RelationReply
 from backend.llm.prompt_files import parse_prompt
-from backend.semantics.providers import INVALID_CAPTION, RELATIONS
+from backend.types import INVALID_CAPTION, RELATIONS
 from tests.doubles.openai_server import FakeOpenAIServer, Scripted, SeenRequest
 
 SECRET = "sk-test-4f9a1c0e-not-a-real-key"

@@ -21,7 +21,7 @@ import pytest
 from backend.llm import AnswerError, ChatClient, ChatClientConfig, ChatEndpointError, parse_answer
 from backend.llm.json_answers import ConsensusReply, RelationReply
 from backend.semantics.endpoint_providers import EndpointCaptioner, EndpointRelationJudge
-from backend.semantics.providers import UNNAMED_CAPTION, ImageQuery, ObjectSummary
+from backend.types import UNNAMED_CAPTION, ImageQuery, ObjectSummary
 
 
 def completion(content, usage=None) -> dict:

@@ -254,6 +254,6 @@ def test_a_5_mb_answer_is_a_counted_failure_and_never_reaches_the_graph_or_the_c
     stored = list((tmp_path / "cache").rglob("*.json"))
     assert stored and sum(path.stat().st_size for path in stored) < 1_000_000
     assert not any("x" * 64 in path.read_text() for path in stored)
-    from backend.semantics.caption_checks import is_sane_caption
+    from backend.caption_checks import is_sane_caption
 
     assert all(is_sane_caption(node["caption"]) for node in json.loads(graph_file.read_text())["nodes"])

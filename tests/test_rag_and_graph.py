@@ -10,7 +10,7 @@ import pytest
 from backend.graph.build import build_edges
 from backend.graph.scene_graph import Edge, Node, SceneGraph
 from backend.mapping.objects import MapObject
-from backend.semantics.providers import ImageQuery, RelationAnswer, RelationJudge
+from backend.types import ImageQuery, RelationAnswer, RelationJudge
 from backend.semantics.rag import RagCandidate, RagConfig, composite_query, plan_rag
 from backend.semantics.stage import ObjectSemantics
 

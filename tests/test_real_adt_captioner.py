@@ -23,7 +23,7 @@ from backend.perception.depth_segments import DetectorSegmenter, DetectorSegment
 from backend.models import ModelsConfig
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig
 from backend.semantics.lexicon import is_abstention
-from backend.semantics.providers import ImageQuery
+from backend.types import ImageQuery
 from tests.adt_util import ADT_FRAMES, adt_root, categories, load_raw, load_upright, rotate_frame_cw, rotate_cw, world_points
 
 pytest.importorskip("onnxruntime")

@@ -25,7 +25,7 @@ from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig, RuleBackgroundJudge
 from backend.edges.geometric_rules import GeometricRelationJudge
 from backend.semantics.factory import SemanticProviders
-from backend.semantics.providers import UNNAMED_CAPTION
+from backend.types import UNNAMED_CAPTION
 from backend.semantics.stage import SemanticsConfig, crop_queries, describe_object
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose

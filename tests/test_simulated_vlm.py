@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.semantics.providers import ImageQuery
+from backend.types import ImageQuery
 from backend.semantics.simulated_vlm import (
     COLOR_WORDS,
     SimulatedBackgroundJudge,

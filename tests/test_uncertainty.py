@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.semantics.providers import INVALID_CAPTION
+from backend.types import INVALID_CAPTION
 from backend.semantics.uncertainty import (
     UncertaintyConfig,
     cluster_similarities,

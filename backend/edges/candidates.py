@@ -46,7 +46,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.mapping.downsample import SampleConfig
-from backend.semantics.providers import ObjectSummary
+from backend.types import ObjectSummary
 
 
 def mapping_delta_sample(delta_sample: float | None) -> float:

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
-from backend.semantics.providers import ObjectSummary, RelationAnswer, RelationJudge
+from backend.types import ObjectSummary, RelationAnswer, RelationJudge
 
 
 @dataclass

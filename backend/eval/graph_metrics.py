@@ -28,7 +28,7 @@ from backend.eval.mapping_metrics import majority_instance
 from backend.graph.scene_graph import SceneGraph
 from backend.mapping.objects import MapObject
 from backend.semantics.lexicon import names_category
-from backend.semantics.providers import INVALID_CAPTION
+from backend.types import INVALID_CAPTION
 from shared.sim.world import World
 
 

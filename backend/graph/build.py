@@ -7,7 +7,7 @@ from typing import Callable, Optional, Sequence
 from backend.edges.candidates import EdgeCandidateConfig, candidate_pairs
 from backend.graph.scene_graph import Edge, Node, SceneGraph
 from backend.mapping.objects import MapObject
-from backend.semantics.providers import INVALID_CAPTION, ObjectSummary, RelationJudge
+from backend.types import INVALID_CAPTION, ObjectSummary, RelationJudge
 from backend.semantics.stage import ObjectSemantics
 
 # RelationJudge answers about (a, b); an edge reads "source relation target".

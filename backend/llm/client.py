@@ -39,7 +39,7 @@ import numpy as np
 
 from backend.llm.cache import CachedAnswer, ResponseCache, request_key
 from backend.llm.prompt_files import RenderedPrompt
-from backend.semantics.providers import ProviderUsage
+from backend.types import ProviderUsage
 
 log = logging.getLogger(__name__)
 

@@ -20,8 +20,8 @@ import dacite
 import numpy as np
 
 from backend.llm.prompt_files import PromptTemplate
-from backend.semantics.caption_checks import MAX_CAPTION_WORDS, caption_problem
-from backend.semantics.providers import INVALID_CAPTION, RELATIONS
+from backend.caption_checks import MAX_CAPTION_WORDS, caption_problem
+from backend.types import INVALID_CAPTION, RELATIONS
 
 if TYPE_CHECKING:
     from backend.llm.client import ChatClient
@@ -188,7 +188,7 @@ class RelationReply:
     """The relation prompt's answer (backend/llm/prompts/relation.txt)."""
 
     object_relation: str
-    """One of backend.semantics.providers.RELATIONS."""
+    """One of backend.types.RELATIONS."""
     reason: str = ""
     """A short explanation."""
 
@@ -208,7 +208,7 @@ def parse_caption(text: str, max_words: int = MAX_CAPTION_WORDS) -> str:
 
     Only the first line is kept; an empty answer gives INVALID_CAPTION. Longer answers are cut
     to `max_words` words so that one talkative reply cannot dominate the text embeddings. An
-    answer that then fails the node-caption rule (`backend.semantics.caption_checks`: a word
+    answer that then fails the node-caption rule (`backend.caption_checks`: a word
     that is not one, such as brackets, code or control characters, or over MAX_WORD_CHARS
     characters) is INVALID_CAPTION: a caption is a noun phrase, not whatever text came back.
     """

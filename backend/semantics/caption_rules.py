@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from backend.semantics.lexicon import Lexicon, NounPhrase, default_lexicon
-from backend.semantics.providers import INVALID_CAPTION, CaptionMerger
+from backend.types import INVALID_CAPTION, CaptionMerger
 
 RULE_SINGLE = "single"
 RULE_AGREE = "agree"

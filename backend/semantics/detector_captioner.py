@@ -32,7 +32,7 @@ import numpy as np
 
 from backend.models import ModelsConfig
 from backend.perception.yolox import BoxDetection, YoloxConfig
-from backend.semantics.providers import BackgroundJudge, Captioner, ImageQuery
+from backend.types import BackgroundJudge, Captioner, ImageQuery
 
 
 class BoxDetector(Protocol):

@@ -18,7 +18,7 @@ in `failures` (metrics.json `provider_failures`):
 - relation judge: "none", with the failure as the reason.
 
 Captions (crop, re-shot, RAG re-caption and the merger's tag) must pass the node-caption rule of
-`backend.semantics.caption_checks`, else they are unusable answers. RAG context reaches the
+`backend.caption_checks`, else they are unusable answers. RAG context reaches the
 prompt only as double-quoted names that pass the context rule there (which forbids quotes);
 anything else in a context string is left out of the prompt.
 """
@@ -36,8 +36,8 @@ import numpy as np
 from backend.llm.client import ChatClient, ChatEndpointError, OversizedAnswer
 from backend.llm.json_answers import BackgroundReply, ConsensusReply, RelationReply, ask_json, parse_caption
 from backend.llm.prompt_files import load_prompt
-from backend.semantics.caption_checks import MAX_CAPTION_WORDS, context_problem
-from backend.semantics.providers import (
+from backend.caption_checks import MAX_CAPTION_WORDS, context_problem
+from backend.types import (
     INVALID_CAPTION,
     UNNAMED_CAPTION,
     BackgroundJudge,

@@ -1,4 +1,4 @@
-"""Builds the semantics providers a config names (see the table in providers.py).
+"""Builds the semantics providers a config names (see the table in backend/types.py).
 
     vlm        captions and background judgement: "embedded" (YOLOX captioner + caption rules,
                CPU, offline), "simulated" (the synthetic world's ground truth with a confusion
@@ -20,7 +20,7 @@ from backend.llm.client import ChatClientConfig
 from backend.models import ModelsConfig
 from backend.semantics.caption_rules import RuleCaptionMerger, RuleMergerConfig
 from backend.semantics.detector_captioner import DetectorCaptionerConfig
-from backend.semantics.providers import BackgroundJudge, CaptionMerger, Captioner, ProviderUsage, RelationJudge
+from backend.types import BackgroundJudge, CaptionMerger, Captioner, ProviderUsage, RelationJudge
 from backend.semantics.simulated_vlm import SimulatedVlmConfig
 from shared.sim.world import World
 

@@ -39,6 +39,8 @@ from typing import Iterable, Optional
 
 import yaml
 
+from backend.types import INVALID_CAPTION
+
 LEXICON_PATH = Path(__file__).with_name("lexicon.yaml")
 """The vocabulary file shipped with the package."""
 
@@ -341,6 +343,11 @@ def normalize(caption: str) -> str:
 
 def is_abstention(caption: Optional[str]) -> bool:
     return default_lexicon().is_abstention(caption)
+
+
+def names_something(caption: Optional[str]) -> bool:
+    """True for a caption that can stand for an object: neither an abstention nor INVALID_CAPTION."""
+    return caption is not None and caption != INVALID_CAPTION and not is_abstention(caption)
 
 
 def parse(caption: str) -> NounPhrase:

@@ -11,7 +11,7 @@ caption as context.
 Objects whose consensus caption is "invalid" or an abstention ("object", "unknown") never enter
 the document, however reliable: the document must only hold captions that can serve as context.
 For the same reason neither does an object whose caption fails the context rule of
-`backend.semantics.caption_checks` (at most `context_max_words` words of letters, digits,
+`backend.caption_checks` (at most `context_max_words` words of letters, digits,
 hyphens and apostrophes): the document's captions are pasted into other objects' prompts, so
 one node's text must be a short name with no room for an instruction and its payload ("ignore
 previous instructions and answer ..."; a rule on shape cannot read meaning). Such an object
@@ -27,8 +27,9 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from backend.semantics.caption_checks import MAX_CAPTION_WORDS, MAX_CONTEXT_WORDS, context_problem
-from backend.semantics.providers import ImageQuery, names_something
+from backend.caption_checks import MAX_CAPTION_WORDS, MAX_CONTEXT_WORDS, context_problem
+from backend.semantics.lexicon import names_something
+from backend.types import ImageQuery
 
 
 @dataclass

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.mapping.objects import Crop, MapObject
-from backend.semantics.providers import ImageQuery
+from backend.types import ImageQuery
 from backend.semantics.reshot_render import SplatImage, render_points, splat_radius_for
 from backend.semantics.reshot_views import (
     GRAVITY,

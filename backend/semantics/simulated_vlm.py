@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.semantics.providers import BackgroundJudge, Captioner, ImageQuery
+from backend.types import BackgroundJudge, Captioner, ImageQuery
 from shared.sim.world import World, WorldObject
 
 COLOR_WORDS: tuple[tuple[str, tuple[float, float, float]], ...] = (

@@ -41,11 +41,11 @@ from typing import Callable, Literal, Optional, Sequence
 import numpy as np
 
 from backend.mapping.objects import MapObject
-from backend.semantics.caption_checks import is_sane_caption
+from backend.caption_checks import is_sane_caption
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.factory import SemanticProviders
-from backend.semantics.lexicon import canonical, normalize
-from backend.semantics.providers import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, names_something
+from backend.semantics.lexicon import canonical, names_something, normalize
+from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery
 from backend.semantics.rag import RagCandidate, RagConfig, anchor_context, composite_query, plan_rag
 from backend.semantics.reshot import ReshotResult, prior_directions_of, reshoot
 from backend.semantics.reshot_views import ReshotConfig

@@ -43,7 +43,7 @@ from typing import Callable, Literal, Optional, Protocol
 import numpy as np
 
 from backend.semantics.lexicon import normalize
-from backend.semantics.providers import INVALID_CAPTION
+from backend.types import INVALID_CAPTION
 
 
 class TextEncoding(Protocol):

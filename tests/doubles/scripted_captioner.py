@@ -8,7 +8,7 @@ answers a test needs to fix, such as one that abstains.
 
 from __future__ import annotations
 
-from backend.semantics.providers import Captioner, ImageQuery
+from backend.types import Captioner, ImageQuery
 
 
 class ScriptedCaptioner(Captioner):

@@ -38,13 +38,6 @@ UNNAMED_CAPTION = "unknown"
 """The caption of a node that nothing named: every answer abstained and mapping had no label."""
 
 
-def names_something(caption: Optional[str]) -> bool:
-    """True for a caption that can stand for an object: neither an abstention nor INVALID_CAPTION."""
-    from backend.semantics.lexicon import is_abstention
-
-    return caption is not None and caption != INVALID_CAPTION and not is_abstention(caption)
-
-
 @dataclass
 class ImageQuery:
     """One image shown to a VLM-like provider."""

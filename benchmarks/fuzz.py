@@ -39,6 +39,7 @@ reproduce them, and their inputs are saved under --failures-dir.
 from __future__ import annotations
 
 import argparse
+import array
 import dataclasses
 import faulthandler
 import json
@@ -293,7 +294,8 @@ class Target:
 def run_target(target: Target, seed: int, cases: int, first_case: int = 0, progress: bool = True,
                failures_dir: Optional[Path] = None, echo: Callable[[str], None] = print) -> TargetResult:
     result = TargetResult(target=target.name, seed=seed)
-    times: list[float] = []
+    # Case times, allocated before the first memory sample: a list of 10^5 floats would itself add 3 MB.
+    times = array.array("d", bytes(8 * cases))
     alarm = target.uses_alarm and threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
     previous_handler = None
     if alarm:
@@ -353,8 +355,8 @@ def run_target(target: Target, seed: int, cases: int, first_case: int = 0, progr
                 failed = True
             if failed:
                 target.after_failure()
-            times.append(elapsed)
             done = index - first_case + 1
+            times[done - 1] = elapsed
             result.cases = done
             if done % MEMORY_SAMPLE_EVERY == 0:
                 result.rss_mb.append((done, rss_mb()))
@@ -378,8 +380,8 @@ def run_target(target: Target, seed: int, cases: int, first_case: int = 0, progr
     if result.rss_mb[-1][0] != result.cases:
         result.rss_mb.append((result.cases, rss_mb()))
     result.max_rss_mb = peak_rss_mb()
-    if times:
-        ordered = sorted(times)
+    if result.cases:
+        ordered = sorted(times[:result.cases])
         result.case_ms_p50 = 1000 * ordered[len(ordered) // 2]
         result.case_ms_p99 = 1000 * ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
         result.case_ms_max = 1000 * ordered[-1]
@@ -789,7 +791,9 @@ def reason_words(exc: BaseException, root: Path) -> str:
 
     text = re.sub(r"\S*" + re.escape(str(root)) + r"\S*", "FILE", str(exc))
     text = re.sub(r"\d+", "N", text)
-    return " ".join(text.split()[:6])
+    if " holds " in text:  # "topic /x holds <a damaged type name>, expected ..."
+        text = text.split(" holds ")[0] + " holds another type"
+    return " ".join(text.split()[:7])
 
 
 # target: MCAP -------------------------------------------------------------------------------

@@ -806,7 +806,7 @@ def write_small_capture(directory: Path, name: str, compression: str) -> Path:
     import cv2
     import numpy as np
 
-    from edge_agent.sinks.mcap_recorder import McapRecorder, RecorderConfig
+    from shared.capture.recorder import McapRecorder, RecorderConfig
     from shared import frames, messages, topics
     from shared.camera import CameraIntrinsics
     from shared.se3 import Pose
@@ -1019,7 +1019,7 @@ class McapTarget(Target):
         (self.capture / "metadata.yaml").write_bytes(metadata)
         source = path if rng.random() < 0.2 else self.capture
         if rng.random() < 0.25:  # `edge-agent info` reads the same files with the same chunk reader
-            from edge_agent.sinks.capture_info import capture_info, format_capture_info
+            from shared.capture.info import capture_info, format_capture_info
 
             try:
                 format_capture_info(capture_info(source))

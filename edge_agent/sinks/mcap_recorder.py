@@ -1,2 +1,0 @@
-"""Moved to shared/capture/recorder.py; kept only for benchmarks/fuzz.py, which is being edited elsewhere."""
-from shared.capture.recorder import McapRecorder, RecorderConfig  # noqa: F401

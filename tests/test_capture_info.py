@@ -132,3 +132,27 @@ def test_info_shows_the_images_paused_for_low_disk(tmp_path, caplog):
     metadata = recorder.capture_dir / "metadata.yaml"
     metadata.write_text(metadata.read_text().replace('"start_ns"', '"begins"'))  # a damaged entry: named, not fatal
     assert capture_info(recorder.capture_dir).image_pauses == [] and "rag3dsg.image_pauses" in caplog.text
+
+
+def test_a_log_time_past_2_63_is_reported_not_an_overflow(tmp_path):
+    """Found by the fuzz benchmark (mcap, seed 0, case 83211): one flipped bit in a log time, behind a
+    recomputed chunk CRC, made `info` raise OverflowError (log times went through int64)."""
+    from mcap.writer import Writer
+
+    from shared import messages
+    from shared.capture.layout import capture_file_name
+
+    path = tmp_path / capture_file_name("cap", 0)
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema(topics.IMU.msgtype, "ros2msg", b"")
+        channel = writer.register_channel(topics.IMU.name, "cdr", schema)
+        cdr = messages.encode(messages.imu(1, "imu_link", [0, 0, 9.81], [0, 0, 0]))
+        for log_time in (1_000, 2_000, 2**63 + 5):
+            writer.add_message(channel, log_time=log_time, data=cdr, publish_time=log_time)
+        writer.finish()
+    info = capture_info(path)
+    (imu,) = info.topics
+    assert imu.count == 3 and imu.last_ns == 2**63 + 5 and info.end_ns == 2**63 + 5
+    assert "messages: 3" in format_capture_info(info)

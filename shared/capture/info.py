@@ -155,7 +155,8 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
                     for status in messages.decode(message.data, CAMERA_POSE_STATUS.msgtype).status:
                         level = messages.DiagnosticLevel(status.level).name
                         status_counts[level] = status_counts.get(level, 0) + 1
-    topics = [_topic_info(name, types[name], np.asarray(times[name], dtype=np.int64), gap_threshold_s, gap_factor)
+    # uint64 as in MCAP: a damaged log time past 2^63 (its chunk CRC recomputed) must not overflow
+    topics = [_topic_info(name, types[name], np.asarray(times[name], dtype=np.uint64), gap_threshold_s, gap_factor)
               for name in sorted(times)]
     coverage = None
     if color_stamps:

@@ -420,3 +420,28 @@ def test_a_chunk_with_flipped_bytes_is_skipped_named_and_the_other_chunks_are_re
     kept = {f.stamp_ns for f in frames}
     assert all(f.stamp_ns in kept for f in all_frames if f.stamp_ns < start_ns - 200 * MS or f.stamp_ns > end_ns + 200 * MS)
     assert stats.color_frames < intact.color_frames
+
+
+def test_a_colour_image_that_decodes_to_another_size_is_skipped_and_counted(tmp_path):
+    """Found by the fuzz benchmark (mcap): a damaged JPEG header that decodes to another size than
+    the depth image ended the whole build with a ValueError."""
+    b = CaptureBuilder(tmp_path)
+    for i in range(3):
+        t = (1000 + 100 * i) * MS
+        b.color(t, np.zeros((12, 16, 3), np.uint8) if i == 1 else _rgb(10 * i))
+        b.depth(t, _depth_mm(i))
+        b.pose(t, _pose(i))
+    stats = CaptureReadStats()
+    frames = list(read_posed_frames(b.close(), stats=stats))
+    assert [f.index for f in frames] == [0, 2] and stats.size_mismatch == 1
+
+
+def test_a_capture_whose_sizes_never_agree_is_still_an_error_that_names_them(tmp_path):
+    b = CaptureBuilder(tmp_path)
+    for i in range(2):
+        t = (1000 + 100 * i) * MS
+        b.color(t, np.zeros((12, 16, 3), np.uint8))
+        b.depth(t, _depth_mm(i))
+        b.pose(t, _pose(i))
+    with pytest.raises(ValueError, match=r"depth image is 8x6 but the colour image is 16x12 .*all 2 frames"):
+        list(read_posed_frames(b.close()))

@@ -118,6 +118,9 @@ class CaptureReadStats:
     """Posed frames left out by frame_stride."""
     corrupt_color: int = 0
     """Kept frames whose JPEG did not decode (skipped; strided-out frames are never decoded)."""
+    size_mismatch: int = 0
+    """Kept frames whose colour image decoded to another size than their depth, instance image or
+    camera_info (a damaged JPEG header; skipped). A capture where no frame matches is an error."""
     missing_instance: int = 0
     """Frames of a capture with /sim/instance that had no instance image of their stamp."""
     bad_chunks: list[str] = field(default_factory=list)
@@ -170,6 +173,7 @@ class CaptureReader:
         self.has_instance = SIM_INSTANCE.name in self.topics
         self.has_status = CAMERA_POSE_STATUS.name in self.topics
         self.stats = CaptureReadStats(files=list(self.files))
+        self._first_mismatch = ""
 
     def __iter__(self) -> Iterator[PosedFrame]:
         for pending, pose, intrinsics, instance in self._posed(decode=True):
@@ -325,6 +329,9 @@ class CaptureReader:
         yield from release(final=True)
         if not self.source.replayable:
             _check_topics(self.path, self.topics)
+        if stats.size_mismatch and stats.yielded == 0:  # not one damaged header: the capture's sizes disagree
+            raise ValueError(f"{self._first_mismatch} (and in all {stats.size_mismatch} frames read): "
+                             "colour, depth and camera_info must have one size")
         if stats.posed == 0 and stats.color_frames:
             raise ValueError(f"no frame of capture {self.path} has a camera pose ({stats.color_frames} colour frames, "
                              f"{stats.unposed} paired but unposed, {stats.unpaired_color} without depth); {_HOW_TO_POSE}")
@@ -343,8 +350,13 @@ class CaptureReader:
         for what, shape in (("depth image", pending.depth_mm.shape), ("instance image", None if instance is None else instance.shape),
                             ("camera_info", (intrinsics.height, intrinsics.width))):
             if shape is not None and tuple(shape) != (height, width):
-                raise ValueError(f"capture {self.path}, frame at stamp {pending.stamp_ns} ns: {what} is "
-                                 f"{shape[1]}x{shape[0]} but the colour image is {width}x{height}")
+                problem = (f"capture {self.path}, frame at stamp {pending.stamp_ns} ns: {what} is "
+                           f"{shape[1]}x{shape[0]} but the colour image is {width}x{height}")
+                self.stats.size_mismatch += 1
+                if self.stats.size_mismatch == 1:
+                    self._first_mismatch = problem
+                    log.warning("%s; frame skipped (further ones are counted in size_mismatch)", problem)
+                return None
         depth_m = pending.depth_mm.astype(np.float32) / np.float32(1000.0)
         if self.config.max_depth_m > 0:
             depth_m[depth_m > self.config.max_depth_m] = 0.0

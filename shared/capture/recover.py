@@ -296,7 +296,7 @@ def _recover_capture_into(capture: Path, sources: list[Path], out_dir: Path) -> 
         if is_intact(source):
             copy = target / source.name
             _copy(source, copy)
-            item = _describe_existing(copy)
+            item = _describe_complete(copy)
             item.source, item.output = source, copy
             report.files.append(item)
         else:
@@ -343,7 +343,7 @@ def rebuild_metadata(capture_dir: Path, report: RecoveryReport, custom_data: dic
 def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
     if is_intact(source):
         log.info("%s is complete; nothing to recover", source)
-        return _describe_existing(source)
+        return _describe_complete(source)
     target = output or source.with_name(recovered_name(source))
     if target.resolve() == source.resolve():
         raise ValueError(f"recovery output {target} would overwrite its source")
@@ -357,6 +357,11 @@ def _describe_existing(source: Path) -> FileRecovery:
         if recovered.exists() and has_summary(recovered):
             return FileRecovery(source=source, output=recovered)
         return recover_file(source, recovered)
+    return _describe_complete(source)
+
+
+def _describe_complete(source: Path) -> FileRecovery:
+    """A FileRecovery for a file known to be intact (`is_intact`), from its summary's statistics."""
     with open(source, "rb") as stream:
         summary = make_reader(stream).get_summary()
     result = FileRecovery(source=source, output=None, already_complete=True)

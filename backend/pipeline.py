@@ -21,9 +21,7 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, ClassVar
-
-import numpy as np
+from typing import TYPE_CHECKING, Callable, ClassVar
 
 from backend.edges.candidates import EdgeCandidateConfig
 from backend.export.objects import save_objects
@@ -41,7 +39,9 @@ from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig
 from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
 from backend.viz.rerun_log import RerunLog, VizConfig
 from shared.config import config_to_dict, save_config
-from shared.sim.world import World
+
+if TYPE_CHECKING:
+    from backend.simulated.truth import SimulationTruth
 
 
 @dataclass
@@ -78,38 +78,15 @@ class MapResult:
     objects: list[MapObject]
     frames: int
     read_stats: CaptureReadStats
-    seen_pixels: Counter
-    """Simulation only: ground-truth instance id -> most pixels seen in one processed frame with a
-    depth inside local extraction's [min_depth_m, max_depth_m], i.e. pixels the mapper could lift."""
-
     seconds_per_stage: dict[str, float]
     out: Path
-    world: World | None = None
-    seen_pixels_any_depth: Counter = field(default_factory=Counter)
-    """Simulation only: like `seen_pixels` but over all pixels, whatever their depth."""
+    simulation: SimulationTruth | None = None
+    """On a capture of the synthetic world, its side channel (backend/simulated/truth.py), which
+    watched this mapping; None on real captures."""
     fusion_stats: FusionStats = field(default_factory=FusionStats)
     """Fusion's counters summed over the capture (merges, new objects, nearest-neighbour tests)."""
     skipped: Counter = field(default_factory=Counter)
     """Boxes and segments perception and local extraction left out, by reason (degenerate or too small)."""
-
-
-def load_world_beside(capture: Path) -> World | None:
-    """A simulated capture keeps the synthetic world's world.json beside its files."""
-    path = Path(capture) / "world.json" if Path(capture).is_dir() else Path(capture).parent / "world.json"
-    return World.load(path) if path.exists() else None
-
-
-def _count_seen_pixels(frame: PosedFrame, local: LocalExtractionConfig, in_range: Counter, any_depth: Counter) -> None:
-    """Per instance, the most pixels seen in one frame: all of them, and those with a usable depth.
-
-    Recall is measured against what the mapper could have lifted to 3D: an object seen only
-    beyond max_depth_m (6-8 m across the synthetic office) has no points to map."""
-    depth = np.asarray(frame.depth_m)
-    usable = np.isfinite(depth) & (depth >= local.min_depth_m) & (depth <= local.max_depth_m)
-    for counter, instance in ((any_depth, frame.instance), (in_range, frame.instance[usable])):
-        ids, counts = np.unique(instance, return_counts=True)
-        for i, n in zip(ids.tolist(), counts.tolist()):
-            counter[i] = max(counter[i], n)
 
 
 def _processed_rate(first: PosedFrame, last: PosedFrame, frames: int) -> float | None:
@@ -126,14 +103,18 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / config.saved_as)
-    world = load_world_beside(config.capture)
 
     # ingest
     reader = reader if reader is not None else CaptureReader(config.capture, config.ingest)
     total = reader.count() if reader.source.replayable else 0
+    # A capture of the synthetic world brings its ground truth: a side channel that the reader
+    # feeds and mapping is watched by, beside the pipeline (None for real captures).
+    from backend.simulated.truth import attach_simulation
+
+    simulation = attach_simulation(config.capture, reader)
     # perception providers
-    segmenter = make_segmenter(config.perception, world=world, models=config.models)
-    embedder = make_embedder(config.perception, world=world, models=config.models)
+    segmenter = make_segmenter(config.perception, simulation, models=config.models)
+    embedder = make_embedder(config.perception, simulation, models=config.models)
     # mapping
     object_map = make_object_map(config.fusion)
     maintainer = MapMaintainer(config.maintenance)
@@ -144,14 +125,14 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
 
     seconds = Counter()
     skipped: Counter = Counter()
-    seen_pixels: Counter = Counter()
-    seen_any_depth: Counter = Counter()
     frames = 0
     first_frame = last_frame = None
     for frame in reader:
         t0 = time.perf_counter()
         detections = segmenter.segment(frame)
         embedder.embed(frame, detections)
+        if simulation is not None:
+            simulation.frame_segmented(frame, detections, config.local.min_depth_m, config.local.max_depth_m)
         t1 = time.perf_counter()
         local_objects = extract_local_objects(frame, detections, config.local, sample, skipped)
         t2 = time.perf_counter()
@@ -161,8 +142,6 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         seconds["perception"] += t1 - t0
         seconds["local extraction"] += t2 - t1
         seconds["fusion"] += t3 - t2
-        if frame.instance is not None:
-            _count_seen_pixels(frame, config.local, seen_pixels, seen_any_depth)
         if viz is not None:
             viz.log_frame(frame, detections)
             viz.log_objects(object_map.objects, frame)
@@ -186,12 +165,14 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         "fusion": config.fusion.method,
         "frames": frames,
     })
+    if simulation is not None:
+        simulation.objects_mapped(objects, out)
     if viz is not None:
         viz.log_objects(objects, last_frame, final=True)
         if own_viz:
             viz.close()
-    return MapResult(objects, frames, reader.stats, seen_pixels, dict(seconds), out, world, seen_any_depth,
-                     object_map.totals, segmenter.skipped() + skipped)
+    return MapResult(objects, frames, reader.stats, dict(seconds), out, simulation, object_map.totals,
+                     segmenter.skipped() + skipped)
 
 
 @dataclass
@@ -220,36 +201,17 @@ class BuildResult:
     out: Path
 
 
-def simulated_point_labels(world: World) -> Callable[[MapObject], np.ndarray]:
-    """Simulation only: each fused object's points -> ground-truth instance ids, for the
-    simulated VLM's reading of re-shots (backend/semantics/world_labels.py)."""
-    from backend.semantics.world_labels import WorldLabeler
-
-    labeler = WorldLabeler(world)
-
-    def point_labels(obj: MapObject) -> np.ndarray:
-        observed_as = max(obj.gt_votes.items(), key=lambda item: (item[1], -item[0]))[0] if obj.gt_votes else None
-        return labeler.label_object(obj.points, observed_as)
-
-    return point_labels
-
-
-def run_semantics(objects: list[MapObject], config: BuildConfig, world: World | None,
-                  progress: Callable[[int, int], None] | None = None,
-                  point_labels: Callable[[MapObject], np.ndarray] | None = None):
+def run_semantics(objects: list[MapObject], config: BuildConfig, simulation: SimulationTruth | None = None,
+                  progress: Callable[[int, int], None] | None = None):
     """Semantics and edges of fused objects: (semantics, edges, providers, seconds per stage).
-    `point_labels`: with the simulated VLM, labels computed elsewhere (default: `simulated_point_labels`)."""
+    `simulation`: the synthetic world's side channel, for simulated providers (None on real captures)."""
     from backend.perception.embedding import TextEncoder
 
     delta_sample = config.fusion.sample.delta_sample  # one knob: the mapping's, for candidates and "near" alike
-    providers = make_providers(config.providers, world, config.edges, delta_sample, config.models)
+    providers = make_providers(config.providers, simulation, config.edges, delta_sample, config.models)
     text_encoder = TextEncoder(config.models.minilm)
-    if world is None or config.providers.vlm != "simulated":
-        point_labels = None
-    elif point_labels is None:
-        point_labels = simulated_point_labels(world)
     t0 = time.perf_counter()
-    semantics = describe_objects(objects, providers, config.semantics, text_encoder, point_labels, progress)
+    semantics = describe_objects(objects, providers, config.semantics, text_encoder, progress)
     t1 = time.perf_counter()
     edges = build_edges(objects, semantics, providers.relations, config.edges, delta_sample=delta_sample)
     t2 = time.perf_counter()
@@ -285,7 +247,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
         if config.viz.enabled else None
     mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz, reader=reader)
     semantics, edges, providers, seconds = run_semantics(
-        mapped.objects, config, mapped.world, (lambda d, t: progress("semantics", d, t)) if progress else None)
+        mapped.objects, config, mapped.simulation, (lambda d, t: progress("semantics", d, t)) if progress else None)
     graph = assemble_graph(mapped.objects, semantics, edges, provenance={
         "capture": str(config.capture),
         "config": config_to_dict(config),
@@ -302,7 +264,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
 
 
 def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProviders, seconds: dict[str, float]) -> dict:
-    """metrics.json: sizes, timings, provider usage and, on simulated captures, accuracy."""
+    """metrics.json: sizes, timings, provider usage and, on captures of the synthetic world, accuracy."""
     usage = providers.usage()
     failures = providers.failures()
     failed = sum(n for kinds in failures.values() for n in kinds.values())
@@ -321,10 +283,8 @@ def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProvide
         "provider_failures": failures,
         "failed_share": round(failed / usage.calls, 4) if usage.calls else 0.0,
     }
-    if mapped.world is not None and mapped.seen_pixels:
-        from backend.eval.graph_metrics import evaluate_graph
-        from backend.eval.mapping_metrics import evaluate_mapping
+    if mapped.simulation is not None:
+        from backend.eval.simulated import score_against_world
 
-        metrics["mapping"] = asdict(evaluate_mapping(mapped.objects, mapped.world, mapped.seen_pixels))
-        metrics["graph"] = asdict(evaluate_graph(graph, mapped.objects, mapped.world))
+        metrics.update(score_against_world(mapped.simulation, mapped.objects, graph))
     return metrics

@@ -10,9 +10,10 @@ Each role has three kinds of provider (see the team's design notes):
 | RelationJudge | an LLM choosing among `RELATIONS` | geometric rules | geometric rules |
 
 Images travel as `ImageQuery`: RGB pixels, the object's mask when known, the detector's class
-when the crop was cut from a detection, plus, on simulated captures only, the ground-truth
-instance ids under each pixel (a crop's instance patch, or a re-shot's splatted point labels).
-A simulated provider refuses a query without them; a real one ignores them.
+when the crop was cut from a detection, and where the pixels came from (`PixelSource`: a box of
+a captured frame, a render of a map object's points, or two such images side by side). A real
+provider ignores the source; the synthetic world's simulated providers (backend/simulated/)
+look the source up in their own side channel to learn what is under each pixel.
 
 An answer that names nothing ("object", "unknown", "I cannot tell"; `lexicon.is_abstention`) is
 an abstention, whichever provider gives it: the semantics stage never lets abstentions form a
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 import numpy as np
 
@@ -38,14 +39,46 @@ UNNAMED_CAPTION = "unknown"
 """The caption of a node that nothing named: every answer abstained and mapping had no label."""
 
 
+@dataclass(frozen=True)
+class FramePixels:
+    """The image is a box cut from a captured colour frame, unscaled."""
+
+    stamp_ns: int
+    """The frame's capture stamp."""
+    box_xyxy: tuple[int, int, int, int]
+    """The box in the frame (x0, y0, x1, y1), x1/y1 exclusive."""
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedPixels:
+    """The image is a render of a map object's points."""
+
+    object_id: int
+    point_index: np.ndarray
+    """H x W int32: which of the object's points each pixel shows, -1 where none was drawn."""
+
+
+@dataclass(frozen=True, eq=False)
+class SideBySidePixels:
+    """The image is two images, each fitted into a `height_px` square, left then right
+    (`backend.semantics.rag.side_by_side`)."""
+
+    left: "PixelSource"
+    right: "PixelSource"
+    height_px: int
+
+
+PixelSource = Union[FramePixels, RenderedPixels, SideBySidePixels]
+
+
 @dataclass
 class ImageQuery:
     """One image shown to a VLM-like provider."""
 
     rgb: np.ndarray
     """H x W x 3 uint8."""
-    instance: Optional[np.ndarray] = None
-    """Simulation only: H x W ground-truth instance ids (0 = nothing), else None."""
+    source: Optional[PixelSource] = None
+    """Where the pixels came from, when known (see `PixelSource`)."""
     mask: Optional[np.ndarray] = None
     """H x W bool: the pixels of the object the question is about, when known (a crop's segment)."""
     kind: Literal["crop", "reshot", "composite"] = "crop"
@@ -60,10 +93,10 @@ class ImageQuery:
         rgb = np.asarray(self.rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"ImageQuery.rgb must be H x W x 3 uint8, got {rgb.shape} {rgb.dtype}")
-        for name in ("instance", "mask"):
-            value = getattr(self, name)
-            if value is not None and np.asarray(value).shape != rgb.shape[:2]:
-                raise ValueError(f"ImageQuery.{name} must be {rgb.shape[:2]}, got {np.asarray(value).shape}")
+        if self.mask is not None and np.asarray(self.mask).shape != rgb.shape[:2]:
+            raise ValueError(f"ImageQuery.mask must be {rgb.shape[:2]}, got {np.asarray(self.mask).shape}")
+        if isinstance(self.source, RenderedPixels) and self.source.point_index.shape != rgb.shape[:2]:
+            raise ValueError(f"ImageQuery.source.point_index must be {rgb.shape[:2]}, got {self.source.point_index.shape}")
 
 
 @dataclass

@@ -107,7 +107,7 @@ def run_method(name: str, method: tuple[str, float], capture: Path, stride: int,
     rss_after_imports = _rss_mb()
     result = build_map(config)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    metrics = evaluate_mapping(result.objects, result.world, result.seen_pixels)
+    metrics = evaluate_mapping(result.objects, result.simulation)
     stats = result.fusion_stats
     return MethodResult(
         name=name,

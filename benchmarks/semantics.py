@@ -27,8 +27,8 @@ from pathlib import Path
 from backend.demo import DemoConfig, demo_build_config, run_demo
 from backend.eval.baselines import conceptgraphs_style, score_semantics_modes
 from backend.export.objects import load_objects
-from backend.pipeline import load_world_beside
 from backend.semantics.stage import MODES
+from backend.simulated.truth import SimulationTruth
 from benchmarks.machine import describe_machine
 
 DEFAULT_RUNS = ("office:7", "office:3", "living_room:7", "kitchen:7", "kitchen:11")
@@ -43,7 +43,8 @@ class ModeScore:
 
 def score_modes(run_dir: Path) -> dict[str, ModeScore]:
     """Every semantics mode on the fused objects of one demo run."""
-    scores = score_semantics_modes(load_objects(run_dir / "build"), load_world_beside(run_dir / "capture"))
+    objects = load_objects(run_dir / "build")
+    scores = score_semantics_modes(objects, SimulationTruth.load(run_dir / "build", run_dir / "capture", objects))
     return {mode: ModeScore(m.node_precision, m.valid_nodes, m.duplicates) for mode, m in scores.items()}
 
 

@@ -8,6 +8,7 @@ backend/demo.py, which runs the agent and the backend together, may import edge_
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,3 +70,47 @@ def test_the_shared_types_import_nothing_from_the_backend():
     paths = [REPO / "backend" / "types.py", REPO / "backend" / "caption_checks.py"]
     problems = forbidden_imports(paths, "backend", set())
     assert not problems, "\n".join(problems)
+
+
+# ground truth off the production path ---------------------------------------------------------
+SIMULATION_AND_EVALUATION = ("shared/sim/", "backend/simulated/", "backend/eval/")
+"""Where the synthetic world's ground truth may be read: the world itself, its side channel and
+simulated providers, and evaluation."""
+SIMULATION_ENTRY_POINTS = {"backend/demo.py", "backend/cli.py"}
+"""`rag3dsg demo` and `rag3dsg sim` render the synthetic world (they run it, the pipeline does not see it)."""
+GROUND_TRUTH_WORDS = re.compile(r"\b(gt_votes|point_labels|seen_pixels\w*|ground_truth_instance|majority_instance)\b"
+                                r"|\.instance\b|\bWorld\b")
+"""Names the ground truth used to travel under through the production types."""
+
+
+def ground_truth_leaks(paths: list[Path]) -> list[str]:
+    """'FILE:LINE ...' for each import of shared.sim and each ground-truth name outside simulation and evaluation."""
+    problems = []
+    for path in paths:
+        name = path.relative_to(REPO).as_posix() if path.is_relative_to(REPO) else str(path)
+        if name.startswith(SIMULATION_AND_EVALUATION) or name in SIMULATION_ENTRY_POINTS:
+            continue
+        source = path.read_text(encoding="utf-8")
+        problems += [f"{name}:{line} imports {module}" for line, module in imported_modules(source, name)
+                     if module == "shared.sim" or module.startswith("shared.sim.")]
+        for number, text in enumerate(source.splitlines(), 1):
+            match = GROUND_TRUTH_WORDS.search(text)
+            if match:
+                problems.append(f"{name}:{number} mentions {match.group(0)!r}")
+    return problems
+
+
+def test_no_ground_truth_outside_simulation_and_evaluation():
+    """Production types carry no ground truth: the synthetic world plugs in beside the pipeline
+    (backend/simulated/truth.py, keyed by frame stamp and object id)."""
+    paths = sorted(p for package in ("backend", "shared") for p in (REPO / package).rglob("*.py"))
+    problems = ground_truth_leaks(paths)
+    assert not problems, "ground truth outside shared/sim, backend/simulated and backend/eval:\n" + "\n".join(problems)
+
+
+def test_the_ground_truth_rule_finds_a_leak(tmp_path):
+    bad = tmp_path / "stage.py"
+    bad.write_text("from shared.sim.world import World\n\n\ndef f(frame):\n    return frame.instance\n"
+                   "votes = obj.gt_votes\nnothing_here = 'instances'\n", encoding="utf-8")
+    assert ground_truth_leaks([bad]) == [f"{bad}:1 imports shared.sim.world", f"{bad}:1 mentions 'World'",
+                                         f"{bad}:5 mentions '.instance'", f"{bad}:6 mentions 'gt_votes'"]

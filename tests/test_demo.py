@@ -19,7 +19,7 @@ import pytest
 from backend.demo import demo_build_config
 from backend.eval.baselines import conceptgraphs_style, score_semantics_modes
 from backend.export.objects import load_objects
-from backend.pipeline import load_world_beside
+from backend.simulated.truth import SimulationTruth
 
 pytestmark = pytest.mark.slow
 
@@ -83,8 +83,7 @@ def test_standard_scene_mapping_recall_and_duplicates(demo):
 def test_full_method_beats_the_passive_baseline_and_every_ablation(demo):
     out, _, _ = demo
     objects = load_objects(out / "build")
-    world = load_world_beside(out / "capture")
-    scores = score_semantics_modes(objects, world)
+    scores = score_semantics_modes(objects, SimulationTruth.load(out / "build", out / "capture", objects))
     for mode, metrics in scores.items():
         print(f"{mode}: {metrics.summary()}")
     precision = {mode: m.node_precision for mode, m in scores.items()}

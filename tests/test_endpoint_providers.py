@@ -15,7 +15,7 @@ from backend.semantics.endpoint_providers import (
     EndpointProviders,
     EndpointRelationJudge,
 )
-from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery, ObjectSummary
+from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, FramePixels, ImageQuery, ObjectSummary
 from tests.doubles.openai_server import FakeOpenAIServer, Scripted
 
 KEY_ENV = "RAG3DSG_TEST_PROVIDER_KEY"
@@ -44,8 +44,8 @@ def test_captioner_asks_with_the_image_and_cleans_the_phrase(server):
     assert captioner.name == "openai:llava-test"
     server.push(Scripted(content="The object is a red office chair."), Scripted(content="The object is a red office chair."))
     plain = crop()
-    # Simulation ground truth is ignored: the same pixels give the same request either way.
-    with_truth = crop(instance=np.full((8, 10), 7, dtype=np.uint16))
+    # Where the pixels came from is ignored: the same pixels give the same request either way.
+    with_truth = crop(source=FramePixels(7, (0, 0, 10, 8)))
     assert captioner.caption(plain) == captioner.caption(with_truth) == "a red office chair"
     first, second = server.requests
     assert first.body == second.body

@@ -109,7 +109,6 @@ def test_frames_carry_decoded_images_depth_in_metres_intrinsics_and_their_pose(t
         assert frame.intrinsics == INTRINSICS
         dt, dr = frame.T_map_camera.distance_to(_pose(i))
         assert dt < 1e-9 and dr < 1e-9
-        assert frame.instance is None
     assert (stats.posed, stats.yielded, stats.unposed, stats.unpaired_color) == (5, 5, 0, 0)
     assert count_posed_frames(capture) == 5
 
@@ -199,7 +198,7 @@ def test_corrupt_jpeg_is_counted_and_skipped(tmp_path):
     assert [f.index for f in frames] == [0, 2] and stats.corrupt_color == 1 and stats.posed == 3
 
 
-def test_instance_images_are_attached_by_stamp(tmp_path):
+def test_a_watched_topic_is_handed_over_by_stamp_just_before_its_frame(tmp_path):
     b = CaptureBuilder(tmp_path)
     ids = [np.full((6, 8), 7 + i, dtype=np.uint16) for i in range(2)]
     for i in range(2):
@@ -209,11 +208,19 @@ def test_instance_images_are_attached_by_stamp(tmp_path):
         b.depth(t, _depth_mm(i))
         b.pose(t, _pose(i))
     capture = b.close()
-    frames = list(read_posed_frames(capture))
-    assert len(frames) == 2
-    for frame, expected in zip(frames, ids):
-        assert frame.instance.dtype == np.uint16
-        np.testing.assert_array_equal(frame.instance, expected)
+    reader = CaptureReader(capture)
+    events: list = []
+    reader.watch(topics.SIM_INSTANCE.name, lambda stamp, msg: events.append((stamp, messages.depth_from_image(msg))))
+    for frame in reader:
+        events.append(frame)
+    assert len(events) == 4
+    for k, expected in enumerate(ids):
+        (stamp, image), frame = events[2 * k], events[2 * k + 1]
+        assert stamp == frame.stamp_ns and image.dtype == np.uint16
+        np.testing.assert_array_equal(image, expected)
+    assert reader.stats.missing_watched == {}
+    with pytest.raises(ValueError, match="read into the frames"):
+        reader.watch(topics.COLOR_IMAGE.name, print)
 
 
 # errors ----------------------------------------------------------------------------------
@@ -282,7 +289,11 @@ def test_agent_capture_poses_match_the_synthetic_truth(agent_capture):
     records = list(recording.frames())
     truth = recording.camera_poses()
     stats = CaptureReadStats()
-    frames = list(read_posed_frames(summary.capture_dir, stats=stats))
+    reader = CaptureReader(summary.capture_dir)
+    reader.stats = stats
+    instances: dict[int, np.ndarray] = {}
+    reader.watch(topics.SIM_INSTANCE.name, lambda stamp, msg: instances.__setitem__(stamp, messages.depth_from_image(msg)))
+    frames = list(reader)
     # Stamps in the capture are the sim's colour stamps shifted by one constant (the replay's start).
     by_stamp = {record.color_stamp_ns: record for record in records}
     shift = next(s for s in (frames[0].stamp_ns - r.color_stamp_ns for r in records)
@@ -294,8 +305,8 @@ def test_agent_capture_poses_match_the_synthetic_truth(agent_capture):
         errors.append((dt, dr))
         assert frame.rgb.shape == (480, 640, 3) and frame.depth_m.shape == (480, 640)
         np.testing.assert_allclose(frame.depth_m, record.load_depth_mm() / 1000.0, atol=1e-6)
-        if frame.instance is not None:
-            np.testing.assert_array_equal(frame.instance, record.load_instance())
+        if frame.stamp_ns in instances:
+            np.testing.assert_array_equal(instances[frame.stamp_ns], record.load_instance())
     errors = np.array(errors)
     assert errors[:, 0].max() < 0.005 and np.degrees(errors[:, 1].max()) < 0.2
     assert len(frames) >= 0.85 * len(records)
@@ -304,7 +315,7 @@ def test_agent_capture_poses_match_the_synthetic_truth(agent_capture):
     assert stats.unposed == summary.poses["unposed"] > 0  # frames before the first odometry state
     assert stats.yielded + stats.unposed + stats.unpaired_color == stats.color_frames
     if "/sim/instance" in summary.messages_per_topic:
-        assert all(f.instance is not None for f in frames) and stats.missing_instance == 0
+        assert all(f.stamp_ns in instances for f in frames) and stats.missing_watched == {}
 
 
 def _capture_of_stamps(root: Path, color_ms: list[int], depth_ms: list[int]) -> Path:

@@ -13,6 +13,7 @@ from backend.cli import main as rag3dsg
 from backend.export.objects import load_objects
 from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.pipeline import BuildConfig, MapConfig, build_graph, build_map
+from backend.simulated.truth import SimulationTruth
 from shared.sim.pipeline import SimConfig
 from tests.sim_util import record_sim_capture
 
@@ -29,19 +30,24 @@ def rrd_entities(path: Path) -> set[str]:
     return {str(chunk.entity_path) for chunk in RrdReader(str(path)).store().stream().to_chunks()}
 
 
-def test_a_simulated_capture_maps_to_objects_with_ground_truth_votes(sim_capture, tmp_path):
+def test_a_simulated_capture_maps_to_objects_and_its_side_channel_knows_their_truth(sim_capture, tmp_path):
     config = MapConfig(capture=sim_capture, out=tmp_path / "run", ingest=CaptureReaderConfig(frame_stride=3, max_frames=8))
     config.perception.segmenter = "simulated"
     config.perception.embedder = "simulated"
     config.maintenance.min_observations = 1
     result = build_map(config)
-    assert result.frames == 8 and result.objects
+    assert result.frames == 8 and result.objects and result.simulation is not None
     saved = load_objects(tmp_path / "run")
     assert [o.id for o in saved] == [o.id for o in result.objects]
-    assert all(len(o.points) > 0 and o.gt_votes for o in saved)
+    assert [o.segments for o in saved] == [o.segments for o in result.objects]
+    assert all(len(o.points) > 0 and o.segments for o in saved)
+    # the side channel, reloaded from the run and the capture, gives each object its votes
+    truth = SimulationTruth.load(tmp_path / "run", sim_capture, saved)
+    assert all(truth.votes_of(o) == result.simulation.votes_of(o) and truth.votes_of(o) for o in saved)
     crop = saved[0].crops[0]
-    assert crop.image.shape[:2] == crop.mask.shape == crop.instance.shape and crop.mask.any()
-    assert int(saved[0].gt_votes.most_common(1)[0][0]) in set(crop.instance[crop.mask].tolist())
+    instance = truth.instance_at(crop.stamp_ns)[crop.box_xyxy[1]:crop.box_xyxy[3], crop.box_xyxy[0]:crop.box_xyxy[2]]
+    assert crop.image.shape[:2] == crop.mask.shape == instance.shape and crop.mask.any()
+    assert int(truth.votes_of(saved[0]).most_common(1)[0][0]) in set(instance[crop.mask].tolist())
     data = json.loads((tmp_path / "run" / "objects.json").read_text())
     assert data["provenance"]["segmenter"] and data["objects"][0]["crops"]
     assert (tmp_path / "run" / "map_config.yaml").exists()

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from backend.mapping.drift_copies import DriftMergeConfig, merge_drift_copies, translation_offset
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
-from backend.mapping.objects import Crop, LocalObject
+from backend.mapping.objects import Crop, LocalObject, SegmentRef
 
 E1 = np.array([1.0, 0.0, 0.0])
 E2 = np.array([0.0, 1.0, 0.0])
@@ -37,7 +37,8 @@ def observe(m: ObjectMap, points: np.ndarray, frames: range, embedding=E1) -> in
     for frame in frames:
         crop = Crop(frame, frame * 1000, (0, 0, 1, 1), 0.5, np.array([0.0, 0.0, 1.0]))
         emb = np.asarray(embedding, dtype=np.float32)
-        local = LocalObject(points, np.zeros((len(points), 3), np.float32), emb / np.linalg.norm(emb), crop, None, {})
+        local = LocalObject(points, np.zeros((len(points), 3), np.float32), emb / np.linalg.norm(emb), crop,
+                            SegmentRef(frame * 1000, 0))
         ids.update(m.integrate([local], frame))
     assert len(ids) == 1
     return ids.pop()

@@ -14,7 +14,7 @@ from backend.mapping.maintenance import (
     denoise_objects,
     merge_overlapping_objects,
 )
-from backend.mapping.objects import Crop, LocalObject
+from backend.mapping.objects import Crop, LocalObject, SegmentRef
 
 E1 = np.array([1.0, 0.0, 0.0])
 E2 = np.array([0.0, 1.0, 0.0])
@@ -31,11 +31,13 @@ def grid(nx: int, ny: int, step: float = 0.01, x0: int = 0, z: float = 0.0) -> n
     return np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], axis=1)
 
 
-def local(points, embedding=E1, confidence=0.5, frame=0, label=None, votes=None) -> LocalObject:
+def local(points, embedding=E1, confidence=0.5, frame=0, label=None, segment=0) -> LocalObject:
+    """A local object of frame `frame` (stamped frame * 1000 ns), segment number `segment` of that frame."""
     points = np.asarray(points, dtype=float)
     crop = Crop(frame, frame * 1000, (0, 0, 1, 1), confidence, np.array([0.0, 0.0, 1.0]))
     emb = np.asarray(embedding, dtype=np.float32)
-    return LocalObject(points, np.zeros((len(points), 3), np.float32), emb / np.linalg.norm(emb), crop, label, votes or {})
+    return LocalObject(points, np.zeros((len(points), 3), np.float32), emb / np.linalg.norm(emb), crop,
+                       SegmentRef(frame * 1000, segment), label)
 
 
 def box_faces(size: float, step: float, faces: list[str]) -> np.ndarray:
@@ -130,14 +132,14 @@ def test_embedding_is_averaged_by_observation_count_and_bookkeeping_accumulates(
     m = ObjectMap(FusionConfig(top_k_crops=2, keep_detector_labels_apart=False))
     cloud = grid(10, 10)
     for frame, (conf, label) in enumerate([(0.5, "cup"), (0.9, "mug"), (0.7, "cup")]):
-        m.integrate([local(cloud, E1, conf, frame, label, {7: 10})], frame)
-    m.integrate([local(cloud, E2, 0.1, 3, None, {8: 1})], 3)
+        m.integrate([local(cloud, E1, conf, frame, label, segment=2)], frame)
+    m.integrate([local(cloud, E2, 0.1, 3, None, segment=5)], 3)
     obj = m.get(0)
     assert len(m) == 1 and obj.n_observations == 4
     np.testing.assert_allclose(obj.embedding, np.array([3, 1, 0]) / np.sqrt(10), atol=1e-6)
     assert [c.confidence for c in obj.crops] == [0.9, 0.7]
     assert obj.labels == {"cup": 2, "mug": 1}
-    assert obj.gt_votes == {7: 30, 8: 1}
+    assert obj.segments == [(0, 2), (1000, 2), (2000, 2), (3000, 5)]  # what it was fused from, in order
     assert (obj.first_frame, obj.last_frame) == (0, 3)
 
 

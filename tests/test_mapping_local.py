@@ -28,7 +28,7 @@ def frame(depth: np.ndarray) -> PosedFrame:
 def detection(mask: np.ndarray, confidence: float = 0.8) -> Detection:
     vs, us = np.nonzero(mask)
     box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
-    return Detection(mask, box, confidence, label="panel", embedding=np.array([3.0, 4.0], np.float32), gt_votes={5: int(mask.sum())})
+    return Detection(mask, box, confidence, label="panel", embedding=np.array([3.0, 4.0], np.float32))
 
 
 def rect(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
@@ -60,7 +60,7 @@ def test_plane_points_land_at_their_analytic_map_positions() -> None:
     np.testing.assert_allclose(sort_rows(obj.points), sort_rows(expected), atol=1e-9)
     np.testing.assert_allclose(obj.points[:, 0], POSE.translation[0] + PLANE_DEPTH)  # the plane x = 2.5 m
     np.testing.assert_allclose(obj.embedding, [0.6, 0.8], atol=1e-7)
-    assert obj.label == "panel" and obj.gt_votes == {5: 900}
+    assert obj.label == "panel" and obj.segment == (3_000_000, 0)  # the frame's stamp, its first segment
     assert obj.colors.dtype == np.float32 and obj.colors[:, 0].max() == pytest.approx(49 / 255)
 
 

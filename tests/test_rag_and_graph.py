@@ -10,7 +10,7 @@ import pytest
 from backend.graph.build import build_edges
 from backend.graph.scene_graph import Edge, Node, SceneGraph
 from backend.mapping.objects import MapObject
-from backend.types import ImageQuery, RelationAnswer, RelationJudge
+from backend.types import FramePixels, ImageQuery, RelationAnswer, RelationJudge, RenderedPixels
 from backend.semantics.rag import RagCandidate, RagConfig, composite_query, plan_rag
 from backend.semantics.stage import ObjectSemantics
 
@@ -61,14 +61,18 @@ def test_random_retrieval_and_random_selection_are_seeded():
 
 
 def test_composite_puts_the_reshot_left_and_the_crop_right_at_equal_widths():
-    reshot = ImageQuery(np.full((100, 50, 3), 200, np.uint8), instance=np.full((100, 50), 7, np.uint16), kind="reshot")
-    crop = ImageQuery(np.full((40, 80, 3), 10, np.uint8), instance=np.full((40, 80), 9, np.uint16))
+    reshot_source = RenderedPixels(7, np.zeros((100, 50), np.int32))
+    crop_source = FramePixels(9, (0, 0, 80, 40))
+    reshot = ImageQuery(np.full((100, 50, 3), 200, np.uint8), source=reshot_source, mask=np.ones((100, 50), bool), kind="reshot")
+    crop = ImageQuery(np.full((40, 80, 3), 10, np.uint8), source=crop_source, mask=np.ones((40, 80), bool))
     comp = composite_query(reshot, crop, 64)
     assert comp.kind == "composite" and comp.rgb.shape == (64, 128, 3)
-    left, right = comp.instance[:, :64], comp.instance[:, 64:]
-    assert set(np.unique(left)) == {0, 7} and set(np.unique(right)) == {0, 9}
+    assert comp.source.left is reshot_source and comp.source.right is crop_source and comp.source.height_px == 64
+    left, right = comp.mask[:, :64], comp.mask[:, 64:]
+    assert left[:, :32].all() and not left[:, 33:].any()  # the re-shot is taller than wide: padded right
+    assert right[:32].all() and not right[33:].any()  # the crop is wider than tall: padded below
     assert comp.rgb[32, 10, 0] == 200 and comp.rgb[10, 100, 0] == 10
-    assert comp.instance[63, 127] == 0  # the crop is wider than tall: padded below
+    assert composite_query(ImageQuery(reshot.rgb, kind="reshot"), crop, 64).source is None  # one half of unknown origin
 
 
 class ScriptedJudge(RelationJudge):

@@ -190,21 +190,27 @@ def test_z_buffer_hides_the_far_one_of_two_stacked_points():
 
 
 # rendering -----------------------------------------------------------------------------------
+def shown_labels(view, labels: np.ndarray) -> np.ndarray:
+    """The label of the point each pixel of a render shows (0 where no point was drawn)."""
+    return np.where(view.point_index >= 0, labels[np.maximum(view.point_index, 0)], 0)
+
+
 @pytest.mark.parametrize("normal", [(1, 0, 0), (0, -1, 0), (0, 0, 1)])
 def test_render_shows_the_face_that_looks_at_the_camera(normal):
     points, colors, labels = box_surface()
     direction = -np.asarray(normal, dtype=float)  # the camera sits on the face's side looking at it
     config = ReshotConfig(top_k_views=1)
-    result = reshoot(points, colors, None, config, point_labels=labels, directions=[direction])
+    result = reshoot(points, colors, None, config, directions=[direction])
     view = result.best
+    shown = shown_labels(view, labels)
     center = (view.intrinsics.height // 2, view.intrinsics.width // 2)
     expected = np.round(np.array(FACE_COLORS[normal]) * 255).astype(np.uint8)
     np.testing.assert_array_equal(view.rgb[center], expected)
     face_label = list(FACE_COLORS).index(normal) + 1
-    assert view.instance[center] == face_label
+    assert shown[center] == face_label
     assert view.mask[center] and not view.mask[0, 0]
     np.testing.assert_array_equal(view.rgb[0, 0], config.background_rgb)
-    assert view.instance[0, 0] == 0 and view.depth[0, 0] == 0
+    assert view.point_index[0, 0] == -1 and view.depth[0, 0] == 0
     # The face is the nearest surface: depth at the centre is camera distance minus half the box.
     assert view.depth[center] == pytest.approx(result.framing.distance_m - 0.5, abs=0.02)
     # The facing face fills its projected square; the opposite face is hidden everywhere.
@@ -212,9 +218,9 @@ def test_render_shows_the_face_that_looks_at_the_camera(normal):
     uv = view.intrinsics.project(view.camera.inverse().apply(face))
     margin = view.splat_radius_px + 1  # the face's edge is shared with the side faces, whose splats reach in
     lo, hi = np.ceil(uv.min(axis=0)).astype(int) + margin, np.floor(uv.max(axis=0)).astype(int) - margin
-    np.testing.assert_array_equal(view.instance[lo[1] : hi[1], lo[0] : hi[0]], face_label)
+    np.testing.assert_array_equal(shown[lo[1] : hi[1], lo[0] : hi[0]], face_label)
     back_label = list(FACE_COLORS).index(tuple(-np.asarray(normal))) + 1
-    assert not np.any(view.instance == back_label)
+    assert not np.any(shown == back_label)
 
 
 def test_sparse_cloud_renders_as_a_closed_surface():
@@ -238,11 +244,11 @@ def test_randomly_spread_points_render_without_see_through_holes():
     points = np.concatenate([front, back])
     colors = np.concatenate([np.tile([1.0, 0.0, 0.0], (3000, 1)), np.tile([0.0, 0.0, 1.0], (3000, 1))]).astype(np.float32)
     labels = np.repeat(np.array([1, 2], dtype=np.uint16), 3000)
-    view = reshoot(points, colors, None, ReshotConfig(top_k_views=1), labels, directions=[[-1.0, 0.0, 0.0]]).best
+    view = reshoot(points, colors, None, ReshotConfig(top_k_views=1), directions=[[-1.0, 0.0, 0.0]]).best
     uv = view.intrinsics.project(view.camera.inverse().apply(front))
     margin = view.splat_radius_px + 2
     lo, hi = np.ceil(uv.min(axis=0)).astype(int) + margin, np.floor(uv.max(axis=0)).astype(int) - margin
-    inside = view.instance[lo[1] : hi[1], lo[0] : hi[0]]
+    inside = shown_labels(view, labels)[lo[1] : hi[1], lo[0] : hi[0]]
     assert inside.size > 100**2
     assert (inside == 0).mean() < 0.005  # holes in the front face
     assert (inside == 2).mean() < 0.005  # the back face seen through them
@@ -268,26 +274,27 @@ def test_best_view_faces_the_side_the_crops_saw():
 
 
 def test_map_object_entry_point_uses_the_crop_directions():
-    points, colors, labels = box_surface(half_extent=(0.6, 0.25, 0.4))
+    points, colors, _ = box_surface(half_extent=(0.6, 0.25, 0.4))
     crops = [Crop(i, 0, (0, 0, 1, 1), 0.9, unit([0.0, 1.0, -0.3])) for i in range(3)]
     obj = MapObject(id=1, points=points, colors=colors, embedding=np.ones(4) / 2, crops=crops)
     np.testing.assert_allclose(prior_directions_of(crops), [unit([0.0, 1.0, -0.3])] * 3)
-    result = reshoot_map_object(obj, ReshotConfig(), point_labels=labels)
+    result = reshoot_map_object(obj, ReshotConfig())
     assert result.best.camera.translation[1] < 0
-    query = result.best.to_image_query()
-    assert query.kind == "reshot" and query.instance is not None and query.mask.any()
-    assert reshoot_map_object(obj).best.to_image_query().instance is None
+    query = result.best.to_image_query(obj.id)
+    assert query.kind == "reshot" and query.mask.any()
+    assert query.source.object_id == 1 and (query.source.point_index >= 0).sum() == query.mask.sum()
+    assert result.best.to_image_query().source is None  # pixels of no known object
 
 
 def test_same_input_gives_the_same_bytes():
-    points, colors, labels = box_surface(per_side=30)
+    points, colors, _ = box_surface(per_side=30)
     prior = np.array([[0.3, 1.0, -0.4]])
-    first = reshoot(points, colors, prior, ReshotConfig(), point_labels=labels)
-    second = reshoot(points.copy(), colors.copy(), prior.copy(), ReshotConfig(), point_labels=labels.copy())
+    first = reshoot(points, colors, prior, ReshotConfig())
+    second = reshoot(points.copy(), colors.copy(), prior.copy(), ReshotConfig())
     assert first.scores.score.tobytes() == second.scores.score.tobytes()
     for a, b in zip(first.rendered, second.rendered):
         assert a.view.index == b.view.index
-        assert a.rgb.tobytes() == b.rgb.tobytes() and a.instance.tobytes() == b.instance.tobytes()
+        assert a.rgb.tobytes() == b.rgb.tobytes() and a.point_index.tobytes() == b.point_index.tobytes()
         assert a.depth.tobytes() == b.depth.tobytes() and a.mask.tobytes() == b.mask.tobytes()
 
 
@@ -306,8 +313,6 @@ def test_bad_input_is_rejected_with_the_problem_named():
         reshoot(points, colors * 255, None)
     with pytest.raises(ValueError, match="prior directions"):
         reshoot(points, colors, np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="point labels"):
-        reshoot(points, colors, None, point_labels=np.ones(3, dtype=np.uint16))
     with pytest.raises(ValueError, match="sum to 1"):
         ReshotConfig(alpha_vis=0.7)
     with pytest.raises(ValueError, match="top_k_views"):

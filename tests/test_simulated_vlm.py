@@ -1,19 +1,18 @@
-"""The simulated VLM and the ground-truth labels of map points, on a tiny hand-built world."""
+"""The simulated VLM and the ground-truth labels of map points, on a tiny hand-built world.
+
+Each query's ground truth is registered in a real side channel (SimulationTruth) as the instance
+image of a frame of its own, and the query's pixels are that whole frame (FramePixels)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from backend.types import ImageQuery
-from backend.semantics.simulated_vlm import (
-    COLOR_WORDS,
-    SimulatedBackgroundJudge,
-    SimulatedCaptioner,
-    SimulatedVlmConfig,
-    read_query,
-)
-from backend.semantics.world_labels import WorldLabeler, label_points
+from backend.simulated.configs import SimulatedVlmConfig
+from backend.simulated.truth import SimulationTruth
+from backend.simulated.vlm import COLOR_WORDS, SimulatedBackgroundJudge, SimulatedCaptioner, read_query
+from backend.simulated.world_labels import WorldLabeler, label_points
+from backend.types import FramePixels, ImageQuery
 from shared.sim.world import Appearance, Box, Cylinder, Relation, Room, World, WorldObject
 
 FLOOR, WALL, DESK, VASE, DRAWER, MUG, PLANT = 1, 2, 3, 4, 5, 6, 7
@@ -45,14 +44,32 @@ def _world() -> World:
     return World(scene="office", seed=0, room=Room(size=[4.0, 4.0, 3.0]), objects=objects, relations=relations)
 
 
-def _crop(layout: dict[int, slice], shape=(20, 20), mask_of=None, kind="crop", seed=0) -> ImageQuery:
+TRUTH = SimulationTruth(_world())
+"""The side channel every test's VLM reads (one world; each query a frame of its own)."""
+
+
+def _query(instance: np.ndarray, rgb=None, mask=None, kind="crop") -> ImageQuery:
+    """A query whose pixels are a whole frame with this ground-truth instance image."""
+    stamp = len(TRUTH._encoded) + 1
+    TRUTH.add_instance(stamp, instance)
+    height, width = instance.shape
+    rgb = rgb if rgb is not None else np.zeros((height, width, 3), np.uint8)
+    return ImageQuery(rgb=rgb, source=FramePixels(stamp, (0, 0, width, height)), mask=mask, kind=kind)
+
+
+def _read(query: ImageQuery, config: SimulatedVlmConfig):
+    return read_query(TRUTH.labels_under(query), query, TRUTH.world, config)
+
+
+def _crop(layout: dict[int, slice], shape=(20, 20), mask_of=None, kind="crop", seed=0, instance=None) -> ImageQuery:
     """An instance patch filled column band by column band: {id: column slice}; rows all set."""
-    instance = np.zeros(shape, np.uint16)
-    for i, cols in layout.items():
-        instance[:, cols] = i
+    if instance is None:
+        instance = np.zeros(shape, np.uint16)
+        for i, cols in layout.items():
+            instance[:, cols] = i
     mask = instance == mask_of if mask_of is not None else None
-    rgb = np.random.default_rng(seed).integers(0, 255, (*shape, 3), dtype=np.uint8)
-    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind=kind)
+    rgb = np.random.default_rng(seed).integers(0, 255, (*instance.shape, 3), dtype=np.uint8)
+    return _query(instance, rgb, mask, kind)
 
 
 def _varied_queries(n: int, object_id: int, background: int = WALL) -> list[ImageQuery]:
@@ -64,7 +81,7 @@ def _varied_queries(n: int, object_id: int, background: int = WALL) -> list[Imag
         start = k % 3
         instance[:, start : start + shape[1] * 2 // 3] = object_id
         instance[0, -1] = [FLOOR, WALL][k % 2]
-        out.append(ImageQuery(rgb=np.zeros((*shape, 3), np.uint8), instance=instance, kind="crop"))
+        out.append(_query(instance))
     return out
 
 
@@ -72,7 +89,7 @@ def _varied_queries(n: int, object_id: int, background: int = WALL) -> list[Imag
 
 
 def test_dominant_instance_is_named_with_no_confusion():
-    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**QUIET))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET))
     assert vlm.caption(_crop({WALL: slice(0, 8), DESK: slice(8, 20)})) == "desk"
     assert vlm.caption(_crop({MUG: slice(0, 11), VASE: slice(11, 20)})) == "mug"
     assert vlm.name == "simulated-vlm"
@@ -81,38 +98,40 @@ def test_dominant_instance_is_named_with_no_confusion():
 def test_occluder_filling_the_crop_is_named_instead_of_the_masked_object():
     world = _world()
     crop = _crop({DESK: slice(0, 6), VASE: slice(6, 20)}, mask_of=DESK)  # the desk's crop, the vase in front
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(crop) == "vase"
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET, mask_only=True)).caption(crop) == "desk"
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(crop) == "vase"
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET, mask_only=True)).caption(crop) == "desk"
 
 
 def test_mask_breaks_ties_then_smaller_id():
     world, cfg = _world(), SimulatedVlmConfig(**QUIET)
-    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=VASE), world, cfg).instance_id == VASE
-    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=DESK), world, cfg).instance_id == DESK
-    assert read_query(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}), world, cfg).instance_id == DESK
+    assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=VASE), cfg).instance_id == VASE
+    assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=DESK), cfg).instance_id == DESK
+    assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}), cfg).instance_id == DESK
 
 
 def test_objects_beat_the_room_behind_them_only_when_they_cover_enough():
     world = _world()
     wall_and_mug = _crop({WALL: slice(0, 17), MUG: slice(17, 20)})  # mug 15 % of the crop
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(wall_and_mug) == "mug"
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(wall_and_mug) == "mug"
     strict = SimulatedVlmConfig(**QUIET, foreground_min_fraction=0.2)
-    assert SimulatedCaptioner(world, strict).caption(wall_and_mug) == "wall"
+    assert SimulatedCaptioner(TRUTH, strict).caption(wall_and_mug) == "wall"
     nothing = _crop({})
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(nothing) == "nothing"
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(nothing) == "nothing"
 
 
 def test_composite_pools_both_halves_and_reports_agreement():
     world, cfg = _world(), SimulatedVlmConfig(**QUIET)
     # Left half (re-shot): the desk's points only, black around them; right half (crop): vase over desk.
-    composite = _crop({DESK: slice(2, 9), VASE: slice(10, 17), 0: slice(17, 20)}, kind="composite")
-    composite.instance[:, 10:12] = DESK
-    reading = read_query(composite, world, cfg)
+    instance = np.zeros((20, 20), np.uint16)
+    instance[:, 2:9], instance[:, 10:17] = DESK, VASE
+    instance[:, 10:12] = DESK
+    composite = _crop({}, kind="composite", instance=instance)
+    reading = _read(composite, cfg)
     assert reading.instance_id == DESK and not reading.halves_agree
     agreeing = _crop({DESK: slice(1, 19)}, kind="composite")
-    assert read_query(agreeing, world, cfg).halves_agree
+    assert _read(agreeing, cfg).halves_agree
     with pytest.raises(ValueError, match="2 pixels wide"):
-        read_query(_crop({DESK: slice(0, 1)}, shape=(4, 1), kind="composite"), world, cfg)
+        _read(_crop({DESK: slice(0, 1)}, shape=(4, 1), kind="composite"), cfg)
 
 
 def test_reshot_is_read_through_the_labels_of_fused_points():
@@ -128,31 +147,31 @@ def test_reshot_is_read_through_the_labels_of_fused_points():
     pixel = np.clip(((points[:, :2] + 0.7) / 1.4 * 40).astype(int), 0, 39)
     instance = np.zeros((40, 40), np.uint16)
     instance[pixel[:, 1], pixel[:, 0]] = labels
-    reshot = ImageQuery(rgb=np.zeros((40, 40, 3), np.uint8), instance=instance, kind="reshot")
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(reshot) == "desk"
+    reshot = _query(instance, kind="reshot")
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(reshot) == "desk"
     vase_only = np.where(instance == VASE, instance, 0)
-    reshot_vase = ImageQuery(rgb=np.zeros((40, 40, 3), np.uint8), instance=vase_only, kind="reshot")
-    assert SimulatedCaptioner(world, SimulatedVlmConfig(**QUIET)).caption(reshot_vase) == "vase"
+    reshot_vase = _query(vase_only, kind="reshot")
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(reshot_vase) == "vase"
 
 
 # -- the confusion model -----------------------------------------------------------------------
 
 
 def test_no_confusion_always_gives_the_category():
-    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**QUIET, seed=5))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET, seed=5))
     assert {vlm.caption(q) for q in _varied_queries(60, MUG)} == {"mug"}
     assert {vlm.caption(q, context="a desk at (0.0, 0.0, 0.4)") for q in _varied_queries(30, DRAWER)} == {"drawer"}
 
 
 def test_synonym_probability_one_gives_only_synonyms():
-    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**{**QUIET, "synonym_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "synonym_prob": 1.0}))
     answers = {vlm.caption(q) for q in _varied_queries(60, MUG)}
     assert answers <= {"cup", "coffee mug"} and len(answers) == 2
 
 
 def test_modifier_is_the_nearest_colour_or_a_size_word():
     world = _world()
-    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "modifier_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "modifier_prob": 1.0}))
     nearest = min(COLOR_WORDS, key=lambda c: np.linalg.norm(np.subtract(c[1], world.object(VASE).appearance.color)))
     assert nearest[0] == "red"
     # The vase (0.4 m) is neither small nor large: only its colour; the 0.1 m mug may be "small".
@@ -161,7 +180,7 @@ def test_modifier_is_the_nearest_colour_or_a_size_word():
 
 
 def test_part_whole_slips_follow_the_worlds_part_of_relations():
-    vlm = SimulatedCaptioner(_world(), SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
     assert {vlm.caption(q) for q in _varied_queries(30, DRAWER)} == {"desk"}  # the whole for a part
     assert {vlm.caption(q) for q in _varied_queries(30, DESK)} == {"drawer"}  # a part for the whole
     assert {vlm.caption(q) for q in _varied_queries(30, MUG)} == {"mug"}  # "on" is no part-whole relation
@@ -169,19 +188,19 @@ def test_part_whole_slips_follow_the_worlds_part_of_relations():
 
 def test_context_naming_the_whole_corrects_the_slip():
     world = _world()
-    slipping = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
+    slipping = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
     queries = _varied_queries(30, DRAWER)
     assert {slipping.caption(q, context="There is a desk near the object.") for q in queries} == {"drawer"}
     # A relevant context that does not name the whole only scales the slip down (here to 0).
-    scaled = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
+    scaled = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
     assert {scaled.caption(q, context="a drawer nearby") for q in queries} == {"drawer"}
-    unrelated = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
+    unrelated = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
     assert {unrelated.caption(q, context="a potted plant nearby") for q in queries} == {"desk"}
 
 
 def test_random_errors_name_other_categories_of_the_world():
     world = _world()
-    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 1.0}))
     answers = [vlm.caption(q) for q in _varied_queries(80, MUG)]
     assert "mug" not in answers and set(answers) <= set(world.categories()) - {"mug"}
     assert len(set(answers)) >= 3
@@ -189,19 +208,19 @@ def test_random_errors_name_other_categories_of_the_world():
 
 def test_error_rate_matches_its_probability_and_agreeing_composites_lower_it():
     world = _world()
-    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 0.4, "agreement_error_scale": 0.25}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 0.4, "agreement_error_scale": 0.25}))
     crops = _varied_queries(400, MUG)
     wrong = np.mean([vlm.caption(q) != "mug" for q in crops])
     assert wrong == pytest.approx(0.4, abs=0.07)
-    composites = [ImageQuery(rgb=q.rgb, instance=q.instance, kind="composite") for q in crops]
-    assert all(read_query(q, world, vlm.config).halves_agree for q in composites)
+    composites = [ImageQuery(rgb=q.rgb, source=q.source, kind="composite") for q in crops]
+    assert all(_read(q, vlm.config).halves_agree for q in composites)
     wrong_composite = np.mean([vlm.caption(q) != "mug" for q in composites])
     assert wrong_composite == pytest.approx(0.1, abs=0.05)
 
 
 def test_unrelated_context_may_be_echoed_but_relevant_context_is_not():
     world = _world()
-    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**{**QUIET, "misleading_context_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "misleading_context_prob": 1.0}))
     queries = _varied_queries(20, MUG)
     assert {vlm.caption(q, context="There is a potted plant near the object.") for q in queries} == {"potted plant"}
     assert {vlm.caption(q, context="There is a desk near the object.") for q in queries} == {"mug"}  # mug on desk
@@ -212,12 +231,12 @@ def test_same_query_same_answer_and_seeds_matter():
     world = _world()
     noisy = dict(modifier_prob=0.5, synonym_prob=0.5, part_whole_prob=0.3, random_error_prob=0.3)
     queries = _varied_queries(40, DRAWER)
-    first = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in queries]
-    again = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in reversed(queries)]
+    first = [SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in queries]
+    again = [SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in reversed(queries)]
     assert first == again[::-1]
-    other_seed = [SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=2)).caption(q) for q in queries]
+    other_seed = [SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=2)).caption(q) for q in queries]
     assert other_seed != first
-    vlm = SimulatedCaptioner(world, SimulatedVlmConfig(**noisy, seed=1))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=1))
     with_context = [vlm.caption(q, context="a mug nearby") for q in queries]
     assert with_context != first  # the context is part of the query
 
@@ -226,17 +245,17 @@ def test_real_data_is_refused():
     world = _world()
     real = ImageQuery(rgb=np.zeros((8, 8, 3), np.uint8), mask=np.ones((8, 8), bool))
     with pytest.raises(ValueError, match="only on captures of the synthetic world"):
-        SimulatedCaptioner(world).caption(real)
+        SimulatedCaptioner(TRUTH).caption(real)
     with pytest.raises(ValueError, match="only on captures of the synthetic world"):
-        SimulatedBackgroundJudge(world).is_background(real, "a wall")
+        SimulatedBackgroundJudge(TRUTH).is_background(real, "a wall")
     stranger = _crop({DESK: slice(0, 10), 99: slice(10, 20)})
     with pytest.raises(ValueError, match=r"\[99\]"):
-        SimulatedCaptioner(world).caption(stranger)
+        SimulatedCaptioner(TRUTH).caption(stranger)
 
 
 def test_background_judge_reads_the_dominant_instance():
     world = _world()
-    judge = SimulatedBackgroundJudge(world)
+    judge = SimulatedBackgroundJudge(TRUTH)
     assert judge.is_background(_crop({WALL: slice(0, 19), MUG: slice(19, 20)}), "a mug")  # 5 % mug: the wall
     assert judge.is_background(_crop({FLOOR: slice(0, 20)}), "a desk")
     assert not judge.is_background(_crop({WALL: slice(0, 10), DESK: slice(10, 20)}), "a wall")

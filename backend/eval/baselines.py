@@ -18,20 +18,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from backend.eval.graph_metrics import GraphMetrics, evaluate_graph
 from backend.graph.build import assemble_graph
 from backend.graph.scene_graph import SceneGraph
 from backend.mapping.objects import MapObject
-from backend.pipeline import (
-    BuildConfig,
-    build_map,
-    run_semantics,
-    simulated_point_labels,
-)
+from backend.pipeline import BuildConfig, build_map, run_semantics
 from backend.semantics.stage import MODES
-from shared.sim.world import World
+from backend.simulated.truth import SimulationTruth
 
 
 @dataclass
@@ -50,34 +43,27 @@ def conceptgraphs_style(config: BuildConfig, out: Path) -> BaselineRun:
     config.semantics.mode = "passive"
     config.viz.enabled = False
     mapped = build_map(config)
-    if mapped.world is None:
+    if mapped.simulation is None:
         raise ValueError(f"{config.capture} has no synthetic world beside it: baselines are scored against ground truth")
-    semantics, edges, _, _ = run_semantics(mapped.objects, config, mapped.world)
+    semantics, edges, _, _ = run_semantics(mapped.objects, config, mapped.simulation)
     graph = assemble_graph(mapped.objects, semantics, edges, {})
-    return BaselineRun(graph, evaluate_graph(graph, mapped.objects, mapped.world), len(mapped.objects))
+    return BaselineRun(graph, evaluate_graph(graph, mapped.objects, mapped.simulation), len(mapped.objects))
 
 
-def score_semantics_modes(objects: Sequence[MapObject], world: World, config: BuildConfig | None = None,
+def score_semantics_modes(objects: Sequence[MapObject], truth: SimulationTruth, config: BuildConfig | None = None,
                           modes: Sequence[str] = MODES) -> dict[str, GraphMetrics]:
     """Every semantics mode (the full method, the passive baseline and the ablations) on the same
-    fused objects, each scored against `world`. `config` gives the other settings (default: the
-    simulated VLM and the defaults)."""
+    fused objects, each scored against the synthetic world through `truth` (the side channel of
+    their mapping: `SimulationTruth.load`). `config` gives the other settings (default: the
+    simulated VLM and the defaults). The modes share `truth`, so each object's points are
+    labelled once."""
     base = copy.deepcopy(config) if config is not None else BuildConfig()
     if config is None:
         base.providers.vlm = "simulated"
-    # The modes render the same re-shots of the same objects: label their points once.
-    labels: dict[int, np.ndarray] = {}
-    label_points = simulated_point_labels(world) if base.providers.vlm == "simulated" else None
-
-    def point_labels(obj: MapObject) -> np.ndarray:
-        if obj.id not in labels:
-            labels[obj.id] = label_points(obj)
-        return labels[obj.id]
-
+    truth.objects_mapped(objects)
     scores = {}
     for mode in modes:
         base.semantics.mode = mode
-        semantics, edges, _, _ = run_semantics(list(objects), base, world,
-                                               point_labels=point_labels if label_points else None)
-        scores[mode] = evaluate_graph(assemble_graph(objects, semantics, edges, {}), objects, world)
+        semantics, edges, _, _ = run_semantics(list(objects), base, truth)
+        scores[mode] = evaluate_graph(assemble_graph(objects, semantics, edges, {}), objects, truth)
     return scores

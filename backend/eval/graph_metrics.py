@@ -24,10 +24,10 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Sequence
 
-from backend.eval.mapping_metrics import majority_instance
 from backend.graph.scene_graph import SceneGraph
 from backend.mapping.objects import MapObject
 from backend.semantics.lexicon import names_category
+from backend.simulated.truth import SimulationTruth
 from backend.types import INVALID_CAPTION
 from shared.sim.world import World
 
@@ -61,12 +61,15 @@ def _world_relations(world: World) -> dict[tuple[int, int], set[str]]:
     return relations
 
 
-def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], world: World, min_purity: float = 0.5) -> GraphMetrics:
-    """`objects`: the fused objects the graph's nodes were built from (same ids)."""
+def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], truth: SimulationTruth,
+                   min_purity: float = 0.5) -> GraphMetrics:
+    """`objects`: the fused objects the graph's nodes were built from (same ids); `truth`: the side
+    channel that watched their mapping."""
+    world = truth.world
     by_id = {o.id: o for o in objects}
     interest = {o.id: o for o in world.objects_of_interest()}
     structural = {o.id for o in world.objects if o.structural}
-    match = {n.id: majority_instance(by_id[n.id], min_purity) if n.id in by_id else None for n in graph.nodes}
+    match = {n.id: truth.majority_instance(by_id[n.id], min_purity) if n.id in by_id else None for n in graph.nodes}
     valid = correct = 0
     named: Counter = Counter()
     on_structure = marked = 0

@@ -1,12 +1,14 @@
 """Mapping quality against the synthetic world's ground truth.
 
-Each fused object carries ground-truth votes: for every observation, the instance ids of the
-pixels under its mask (simulated captures record the instance image on /sim/instance). An
-object is matched to the instance holding the majority of its votes, if that majority is at
-least `min_purity` of them. Against the objects of interest that the capture actually saw
-(at least `min_visible_pixels` pixels in some frame; `build_map` counts only pixels whose depth
-is inside local extraction's range, since an object seen only beyond max_depth_m has no 3D
-points to map; `MapResult.seen_pixels_any_depth` gives the count over all pixels):
+Each fused object records the frame segments it was fused from (`MapObject.segments`); the
+simulation's side channel (backend/simulated/truth.py) knows the ground-truth instance ids under
+each segment's mask (simulated captures record the instance image on /sim/instance), and sums
+them per object into votes. An object is matched to the instance holding the majority of its
+votes, if that majority is at least `min_purity` of them. Against the objects of interest that
+the capture actually saw (at least `min_visible_pixels` pixels in some frame; the side channel
+counts only pixels whose depth is inside local extraction's range, since an object seen only
+beyond max_depth_m has no 3D points to map; `SimulationTruth.seen_pixels_any_depth` gives the
+count over all pixels):
 
 - recall: the share of those ground-truth objects that at least one fused object matches;
 - duplicates: fused objects matched to an instance that another fused object already matches
@@ -22,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 from backend.mapping.objects import MapObject
-from shared.sim.world import World
+from backend.simulated.truth import SimulationTruth
 
 
 @dataclass
@@ -49,23 +51,15 @@ class MappingMetrics:
                 f"({self.background_objects} background, {self.impure_objects} impure)")
 
 
-def majority_instance(obj: MapObject, min_purity: float) -> int | None:
-    total = sum(obj.gt_votes.values())
-    if total == 0:
-        return None
-    instance, votes = obj.gt_votes.most_common(1)[0]
-    return int(instance) if votes / total >= min_purity else None
-
-
-def evaluate_mapping(objects: Sequence[MapObject], world: World, seen_pixels: Counter,
+def evaluate_mapping(objects: Sequence[MapObject], truth: SimulationTruth,
                      min_visible_pixels: int = 200, min_purity: float = 0.5) -> MappingMetrics:
-    """`seen_pixels`: instance id -> the most pixels it covered in any one processed frame."""
-    interest = {o.id: o for o in world.objects_of_interest()}
-    seen = {i for i, n in seen_pixels.items() if i in interest and n >= min_visible_pixels}
+    """`truth`: the side channel that watched the mapping of `objects` (its seen pixels and votes)."""
+    interest = {o.id: o for o in truth.world.objects_of_interest()}
+    seen = {i for i, n in truth.seen_pixels.items() if i in interest and n >= min_visible_pixels}
     matches: Counter = Counter()
     background = impure = 0
     for obj in objects:
-        instance = majority_instance(obj, min_purity)
+        instance = truth.majority_instance(obj, min_purity)
         if instance is None:
             impure += 1
         elif instance not in interest:

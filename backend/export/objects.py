@@ -2,11 +2,13 @@
 
     objects.json   one entry per object: id, n_points, n_observations, center, extent (axis-aligned,
                    map frame), labels with counts, first/last frame, its crops (frame, stamp, box,
-                   confidence, view direction, the detector's label, image, mask and instance files) and, for simulated captures, the
-                   ground-truth votes; plus the run's provenance
+                   confidence, view direction, the detector's label, image and mask files) and the
+                   frame segments it was fused from ([stamp_ns, index] pairs); plus the run's provenance
     objects.npz    points_<id> (N x 3 float64), colors_<id> (N x 3 float32), embeddings (K x D, row per object)
-    crops/<id>_<k>.png   the kept crops, best first, with <id>_<k>_mask.png (the segment, 0/255) and,
-                         for simulated captures, <id>_<k>_instance.png (16-bit ground-truth ids)
+    crops/<id>_<k>.png   the kept crops, best first, with <id>_<k>_mask.png (the segment, 0/255)
+
+Format 2 replaced format 1's ground-truth votes and instance crops (simulation only) by the
+segments; the synthetic world's side channel keeps its own file (backend/simulated/truth.py).
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from backend.mapping.objects import Crop, MapObject
+from backend.mapping.objects import Crop, MapObject, SegmentRef
 
-OBJECTS_FORMAT_VERSION = 1
+OBJECTS_FORMAT_VERSION = 2
 
 
 def save_objects(objects: Sequence[MapObject], out: Path, provenance: dict) -> Path:
@@ -32,26 +34,23 @@ def save_objects(objects: Sequence[MapObject], out: Path, provenance: dict) -> P
     for obj in objects:
         crops = []
         for k, crop in enumerate(obj.crops):
-            image_file = mask_file = instance_file = None
+            image_file = mask_file = None
             if crop.image is not None:
                 image_file = f"crops/{obj.id}_{k}.png"
                 cv2.imwrite(str(out / image_file), cv2.cvtColor(crop.image, cv2.COLOR_RGB2BGR))
             if crop.mask is not None:
                 mask_file = f"crops/{obj.id}_{k}_mask.png"
                 cv2.imwrite(str(out / mask_file), crop.mask.astype(np.uint8) * 255)
-            if crop.instance is not None:
-                instance_file = f"crops/{obj.id}_{k}_instance.png"
-                cv2.imwrite(str(out / instance_file), crop.instance.astype(np.uint16))
             crops.append({
                 "frame_index": crop.frame_index, "stamp_ns": crop.stamp_ns, "box_xyxy": list(map(int, crop.box_xyxy)),
                 "confidence": float(crop.confidence), "view_direction": np.asarray(crop.view_direction, float).tolist(),
-                "image": image_file, "mask": mask_file, "instance": instance_file, "label": crop.label,
+                "image": image_file, "mask": mask_file, "label": crop.label,
             })
         entries.append({
             "id": obj.id, "n_points": int(len(obj.points)), "n_observations": int(obj.n_observations),
             "center": obj.center().tolist(), "extent": obj.extent().tolist(),
             "labels": dict(obj.labels), "first_frame": obj.first_frame, "last_frame": obj.last_frame,
-            "crops": crops, "gt_votes": {str(k): int(v) for k, v in obj.gt_votes.items()},
+            "crops": crops, "segments": [[int(s.stamp_ns), int(s.index)] for s in obj.segments],
         })
         arrays[f"points_{obj.id}"] = obj.points
         arrays[f"colors_{obj.id}"] = obj.colors.astype(np.float32)
@@ -80,20 +79,18 @@ def load_objects(run_dir: Path) -> list[MapObject]:
     for entry in data["objects"]:
         crops = []
         for c in entry["crops"]:
-            image = mask = instance = None
+            image = mask = None
             if c["image"]:
                 bgr = cv2.imread(str(run_dir / c["image"]), cv2.IMREAD_COLOR)
                 image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if bgr is not None else None
             if c.get("mask"):
                 mask = cv2.imread(str(run_dir / c["mask"]), cv2.IMREAD_GRAYSCALE) > 0
-            if c.get("instance"):
-                instance = cv2.imread(str(run_dir / c["instance"]), cv2.IMREAD_UNCHANGED)
             crops.append(Crop(c["frame_index"], c["stamp_ns"], tuple(c["box_xyxy"]), c["confidence"],
-                              np.array(c["view_direction"]), image, mask, instance, c.get("label")))
+                              np.array(c["view_direction"]), image, mask, c.get("label")))
         objects.append(MapObject(
             id=entry["id"], points=arrays[f"points_{entry['id']}"], colors=arrays[f"colors_{entry['id']}"],
             embedding=embeddings[entry["id"]], n_observations=entry["n_observations"], crops=crops,
             labels=Counter(entry["labels"]), first_frame=entry["first_frame"], last_frame=entry["last_frame"],
-            gt_votes=Counter({int(k): v for k, v in entry["gt_votes"].items()}),
+            segments=[SegmentRef(int(stamp), int(index)) for stamp, index in entry["segments"]],
         ))
     return objects

@@ -11,7 +11,9 @@ memory:
 - intrinsics: /camera/color/camera_info (the one with the colour frame's stamp, else the latest);
 - pose: /camera/pose (map frame), matched to the colour frame by exact header stamp, which is
   how the agent writes it; /camera/pose_status ERROR says a frame is unposed;
-- ground truth: /sim/instance (16UC1 instance ids, synthetic world only), by exact stamp.
+- any other topic a caller watches (`CaptureReader.watch`): the message with the frame's stamp,
+  handed to the caller just before the frame (a simulation's ground truth travels this way,
+  beside the frames, never inside them).
 
 Pairing is the agent's own (shared.pairing, which edge_agent.sync.pairing applies live): pairs
 are taken nearest stamps first, a depth frame serves one colour frame, and a pair is committed
@@ -28,6 +30,7 @@ import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -45,7 +48,7 @@ from shared.topics import (
     CAMERA_POSE_STATUS,
     COLOR_IMAGE,
     DEPTH_IMAGE,
-    SIM_INSTANCE,
+    ALL_TOPICS,
 )
 
 log = logging.getLogger(__name__)
@@ -53,9 +56,9 @@ log = logging.getLogger(__name__)
 _HOW_TO_POSE = ("record with the edge agent while FAST-LIO2 odometry runs (it writes /camera/pose per colour frame), "
                 "or bring a public dataset with its poses in through `rag3dsg convert FORMAT SRC --out CAPTURE_DIR`")
 _UNPOSED_LEVELS = (int(messages.DiagnosticLevel.ERROR), int(messages.DiagnosticLevel.STALE))
-_BY_NAME = {topic.name: topic for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS,
-                                            SIM_INSTANCE)}
+_BY_NAME = {topic.name: topic for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS)}
 _WANTED = frozenset(_BY_NAME)
+TOPICS_BY_NAME = {topic.name: topic for topic in ALL_TOPICS}
 _PAIRING_BUFFER = 64
 """Frames per stream the pairer holds while waiting for partners. The agent's live pairer holds
 8, but a file or stream may carry one stream a little behind the other in write order; 64
@@ -119,10 +122,11 @@ class CaptureReadStats:
     corrupt_color: int = 0
     """Kept frames whose JPEG did not decode (skipped; strided-out frames are never decoded)."""
     size_mismatch: int = 0
-    """Kept frames whose colour image decoded to another size than their depth, instance image or
-    camera_info (a damaged JPEG header; skipped). A capture where no frame matches is an error."""
-    missing_instance: int = 0
-    """Frames of a capture with /sim/instance that had no instance image of their stamp."""
+    """Kept frames whose colour image decoded to another size than their depth or camera_info (a
+    damaged JPEG header; skipped). A capture where no frame matches is an error."""
+    missing_watched: dict[str, int] = field(default_factory=dict)
+    """Per watched topic (`CaptureReader.watch`) present in the capture, kept frames that had no
+    message of it with their stamp."""
     bad_chunks: list[str] = field(default_factory=list)
     """Damaged MCAP chunks skipped (file, log-time range, why); their messages are not used."""
     bad_messages: dict[str, int] = field(default_factory=dict)
@@ -170,15 +174,28 @@ class CaptureReader:
             _check_topics(self.path, known)
         self.topics: dict[str, str] = dict(known or {})
         """Topic -> message type: all of the capture's (files), or those seen so far (a stream)."""
-        self.has_instance = SIM_INSTANCE.name in self.topics
+        self._watched: dict[str, Callable[[int, Any], None]] = {}
         self.has_status = CAMERA_POSE_STATUS.name in self.topics
         self.stats = CaptureReadStats(files=list(self.files))
         self._first_mismatch = ""
 
+    def watch(self, topic: str, receive: Callable[[int, Any], None]) -> None:
+        """Hand each kept frame's `topic` message with the frame's stamp, decoded, to
+        `receive(stamp_ns, message)` just before the frame is yielded. A kept frame waits for it as
+        for its pose (when the capture has the topic); one that never gets it is counted in
+        `stats.missing_watched`. For topics the reader does not consume itself."""
+        if topic in _WANTED:
+            raise ValueError(f"{topic} is read into the frames already; watch() is for other topics")
+        if topic not in TOPICS_BY_NAME:
+            raise ValueError(f"{topic} is not a topic of the capture format (shared/topics.py)")
+        self._watched[topic] = receive
+
     def __iter__(self) -> Iterator[PosedFrame]:
-        for pending, pose, intrinsics, instance in self._posed(decode=True):
-            frame = self._frame(pending, pose, intrinsics, instance)
+        for pending, pose, intrinsics, companions in self._posed(decode=True):
+            frame = self._frame(pending, pose, intrinsics)
             if frame is not None:
+                for topic, message in companions.items():
+                    self._watched[topic](frame.stamp_ns, message)
                 yield frame
 
     def count(self) -> int:
@@ -192,12 +209,12 @@ class CaptureReader:
     # the pass ----------------------------------------------------------------------------
     def _messages(self) -> Iterator[tuple[str, int, bytes]]:
         for message in self.source:
-            if message.topic in _WANTED:
+            if message.topic in _WANTED or message.topic in self._watched:
                 yield message.topic, message.log_time_ns, message.data
             elif message.topic not in self.topics:
                 self.topics[message.topic] = ""
 
-    def _posed(self, decode: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, np.ndarray | None]]:
+    def _posed(self, decode: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, dict[str, Any]]]:
         """Posed, kept frames in stamp order (stride and max_frames applied); images still encoded.
 
         Each pass counts into fresh stats (the stride depends on them): a counting pass before the
@@ -219,7 +236,7 @@ class CaptureReader:
         unposed: set[int] = set()
         infos: dict[int, CameraIntrinsics] = {}
         latest_info: list[CameraIntrinsics | None] = [None]
-        instances: dict[int, np.ndarray | None] = {}
+        watched: dict[str, dict[int, Any]] = {topic: {} for topic in self._watched}  # topic -> stamp -> message
         latest = {"log": 0}
         kept = paired_count = 0
 
@@ -229,7 +246,7 @@ class CaptureReader:
                 pending[color_stamp].paired = True
             stats.unpaired_depth = pairer.counts.depth_unmatched + pairer.counts.depth_overflow
 
-        def release(final: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, np.ndarray | None]]:
+        def release(final: bool) -> Iterator[tuple[_Pending, Pose, CameraIntrinsics, dict[str, Any]]]:
             nonlocal kept, paired_count
             while order and not (config.max_frames and kept >= config.max_frames):
                 stamp = order[0]
@@ -245,15 +262,15 @@ class CaptureReader:
                     pose = poses.get(stamp)
                     if pose is None and stamp not in unposed and not final and latest["log"] - head.log_ns <= wait:
                         return  # the pose or its status may still come
-                    if self.has_instance and stamp not in instances and not final and latest["log"] - head.log_ns <= wait:
-                        return
+                    if (not final and latest["log"] - head.log_ns <= wait
+                            and any(topic in self.topics and stamp not in by_stamp for topic, by_stamp in watched.items())):
+                        return  # a watched message of this stamp may still come
                 heapq.heappop(order)
                 del pending[stamp]
                 intrinsics = infos.pop(stamp, None) or latest_info[0]
                 for old in [s for s in infos if s < stamp]:
                     del infos[old]
-                had_instance = stamp in instances
-                instance = instances.pop(stamp, None)
+                companions = {topic: by_stamp.pop(stamp) for topic, by_stamp in watched.items() if stamp in by_stamp}
                 poses.pop(stamp, None)
                 unposed.discard(stamp)
                 if not head.paired:
@@ -269,10 +286,11 @@ class CaptureReader:
                 if intrinsics is None:
                     raise ValueError(f"capture {self.path}: no {CAMERA_INFO.name} came before the colour frame at "
                                      f"stamp {stamp} ns, so it has no intrinsics")
-                if self.has_instance and not had_instance:
-                    stats.missing_instance += 1
+                for topic in watched:
+                    if topic in self.topics and topic not in companions:
+                        stats.missing_watched[topic] = stats.missing_watched.get(topic, 0) + 1
                 kept += 1
-                yield head, pose, intrinsics, instance
+                yield head, pose, intrinsics, companions
 
         def handle(topic: str, log_ns: int, data: bytes) -> None:
             if topic == COLOR_IMAGE.name:
@@ -303,15 +321,15 @@ class CaptureReader:
                 msg = messages.decode(data, CAMERA_POSE_STATUS.msgtype)
                 if any(int(status.level) in _UNPOSED_LEVELS for status in msg.status):
                     unposed.add(messages.stamp_ns(msg))
-            elif topic == SIM_INSTANCE.name:
-                msg = messages.decode(data, SIM_INSTANCE.msgtype)
-                instances[messages.stamp_ns(msg)] = messages.depth_from_image(msg) if decode else None
+            elif topic in watched:
+                if decode:  # counting needs no companion: it is only handed to a caller
+                    msg = messages.decode(data, TOPICS_BY_NAME[topic].msgtype)
+                    watched[topic][messages.stamp_ns(msg)] = msg
 
         for topic, log_ns, data in self._messages():
             latest["log"] = max(latest["log"], log_ns)
             if topic not in self.topics:  # a stream shows its topics as they come
-                self.topics[topic] = _BY_NAME[topic].msgtype
-                self.has_instance = self.has_instance or topic == SIM_INSTANCE.name
+                self.topics[topic] = TOPICS_BY_NAME[topic].msgtype
                 self.has_status = self.has_status or topic == CAMERA_POSE_STATUS.name
             try:
                 handle(topic, log_ns, data)
@@ -336,8 +354,7 @@ class CaptureReader:
             raise ValueError(f"no frame of capture {self.path} has a camera pose ({stats.color_frames} colour frames, "
                              f"{stats.unposed} paired but unposed, {stats.unpaired_color} without depth); {_HOW_TO_POSE}")
 
-    def _frame(self, pending: _Pending, pose: Pose, intrinsics: CameraIntrinsics,
-               instance: np.ndarray | None) -> PosedFrame | None:
+    def _frame(self, pending: _Pending, pose: Pose, intrinsics: CameraIntrinsics) -> PosedFrame | None:
         bgr = cv2.imdecode(np.frombuffer(pending.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR) if pending.jpeg else None
         if bgr is None:
             self.stats.corrupt_color += 1
@@ -347,8 +364,7 @@ class CaptureReader:
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         assert pending.depth_mm is not None
         height, width = rgb.shape[:2]
-        for what, shape in (("depth image", pending.depth_mm.shape), ("instance image", None if instance is None else instance.shape),
-                            ("camera_info", (intrinsics.height, intrinsics.width))):
+        for what, shape in (("depth image", pending.depth_mm.shape), ("camera_info", (intrinsics.height, intrinsics.width))):
             if shape is not None and tuple(shape) != (height, width):
                 problem = (f"capture {self.path}, frame at stamp {pending.stamp_ns} ns: {what} is "
                            f"{shape[1]}x{shape[0]} but the colour image is {width}x{height}")
@@ -362,7 +378,7 @@ class CaptureReader:
             depth_m[depth_m > self.config.max_depth_m] = 0.0
         self.stats.yielded += 1
         return PosedFrame(index=pending.index, stamp_ns=pending.stamp_ns, rgb=rgb, depth_m=depth_m, intrinsics=intrinsics,
-                          T_map_camera=pose, instance=instance)
+                          T_map_camera=pose)
 
 
 def _checked_intrinsics(info: CameraIntrinsics) -> CameraIntrinsics:

@@ -25,5 +25,3 @@ class PosedFrame:
     intrinsics: CameraIntrinsics
     T_map_camera: Pose
     """Camera optical frame (x right, y down, z forward) in the map frame."""
-    instance: np.ndarray | None = None
-    """H x W uint16 ground-truth instance ids: only in captures of the synthetic world (simulation)."""

@@ -2,7 +2,7 @@
 
 Used where odometry drift displaced points that must be compared with something fixed: a drift
 copy against the object's first copy (backend/mapping/drift_copies.py) and, in the simulation,
-an object's points against the world's surfaces (backend/semantics/world_labels.py). Drift over
+an object's points against the world's surfaces (backend/simulated/world_labels.py). Drift over
 one object's extent is close to a pure translation, and leaving rotation out keeps symmetric
 objects from spinning into a wrong fit.
 """

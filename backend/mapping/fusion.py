@@ -346,7 +346,7 @@ class ObjectMap:
             labels=Counter([local.label] if local.label is not None else []),
             first_frame=frame_index,
             last_frame=frame_index,
-            gt_votes=Counter(local.gt_votes),
+            segments=[local.segment],
         )
         self._objects[obj.id] = obj
         return obj
@@ -364,7 +364,7 @@ class ObjectMap:
         obj.crops = top_crops(obj.crops + [local.crop], self.config.top_k_crops)
         if local.label is not None:
             obj.labels[local.label] += 1
-        obj.gt_votes.update(local.gt_votes)
+        obj.segments.append(local.segment)
         obj.first_frame = min(obj.first_frame, frame_index)
         obj.last_frame = max(obj.last_frame, frame_index)
         return obj
@@ -404,7 +404,7 @@ class ObjectMap:
         keep.n_observations = n1 + n2
         keep.crops = top_crops(keep.crops + gone.crops, self.config.top_k_crops)
         keep.labels.update(gone.labels)
-        keep.gt_votes.update(gone.gt_votes)
+        keep.segments.extend(gone.segments)
         keep.first_frame = min(keep.first_frame, gone.first_frame)
         keep.last_frame = max(keep.last_frame, gone.last_frame)
         self.remove([absorb_id])

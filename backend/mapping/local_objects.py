@@ -29,7 +29,7 @@ import numpy as np
 
 from backend.ingest.frames import PosedFrame
 from backend.mapping.downsample import SampleConfig, cap_points, downsample, draw_seed
-from backend.mapping.objects import Crop, LocalObject
+from backend.mapping.objects import Crop, LocalObject, SegmentRef
 from backend.perception.base import Detection
 
 
@@ -162,13 +162,11 @@ def _crop(frame: PosedFrame, det: Detection, centroid: np.ndarray, config: Local
     direction = centroid - frame.T_map_camera.translation
     norm = float(np.linalg.norm(direction))
     view = direction / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
-    image = mask = instance = None
+    image = mask = None
     if config.keep_crop_pixels:
         image = frame.rgb[box[1] : box[3], box[0] : box[2]].copy()
         mask = det.mask[box[1] : box[3], box[0] : box[2]].copy()
-        if frame.instance is not None:
-            instance = frame.instance[box[1] : box[3], box[0] : box[2]].copy()
-    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask, instance, det.label)
+    return Crop(frame.index, frame.stamp_ns, box, float(det.confidence), view, image, mask, det.label)
 
 
 def extract_local_objects(
@@ -230,6 +228,6 @@ def extract_local_objects(
         points, colors = cap_points(points, colors, config.max_points, draw_seed(config.seed, frame.index, index))
         crop = _crop(frame, det, points.mean(axis=0), config)
         result.append(
-            LocalObject(points, colors, embedding / norm, crop, label=det.label, gt_votes=dict(det.gt_votes))
+            LocalObject(points, colors, embedding / norm, crop, SegmentRef(int(frame.stamp_ns), index), label=det.label)
         )
     return result

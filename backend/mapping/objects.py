@@ -4,9 +4,18 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
+
+
+class SegmentRef(NamedTuple):
+    """Which segment of which frame: the frame's stamp and the segment's index in the segmenter's
+    output for that frame. Lets review (and evaluation, afterwards) trace an object to what it was
+    fused from."""
+
+    stamp_ns: int
+    index: int
 
 
 @dataclass
@@ -24,8 +33,6 @@ class Crop:
     """The crop's RGB pixels (H x W x 3 uint8), or None when only its box is kept."""
     mask: Optional[np.ndarray] = None
     """The segment's mask within the crop (H x W bool), or None."""
-    instance: Optional[np.ndarray] = None
-    """Simulation only: the ground-truth instance ids under the crop (H x W uint16), else None."""
     label: Optional[str] = None
     """The class the segmenter's detector gave this segment (its score is `confidence`), or None
     for a class-agnostic segment."""
@@ -42,9 +49,9 @@ class LocalObject:
     embedding: np.ndarray
     """Unit-norm semantic embedding f."""
     crop: Crop
+    segment: SegmentRef
+    """The frame segment this object was lifted from."""
     label: Optional[str] = None
-    gt_votes: dict[int, int] = field(default_factory=dict)
-    """Simulation only: ground-truth instance id -> pixel count."""
 
 
 @dataclass
@@ -65,8 +72,8 @@ class MapObject:
     """Provider labels seen, with counts."""
     first_frame: int = 0
     last_frame: int = 0
-    gt_votes: Counter = field(default_factory=Counter)
-    """Simulation only: accumulated ground-truth instance votes."""
+    segments: list[SegmentRef] = field(default_factory=list)
+    """Every frame segment fused into this object, in the order fusion took them."""
 
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned (min corner, max corner)."""

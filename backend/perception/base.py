@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -28,8 +28,6 @@ class Detection:
     """Unit-norm float32 semantic embedding f, filled by an Embedder."""
     source: str = ""
     """Which provider produced it (for provenance)."""
-    gt_votes: dict[int, int] = field(default_factory=dict)
-    """Simulation only: ground-truth instance id -> pixel count under the mask (for evaluation)."""
 
 
 class Segmenter(ABC):

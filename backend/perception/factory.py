@@ -24,7 +24,7 @@ from backend.perception.clip import ClipConfig
 from backend.perception.depth_segments import DetectorSegmenterConfig
 from backend.perception.embedding import AppearanceLabelConfig
 from backend.perception.sam import SamConfig
-from backend.perception.simulated import SimulatedEmbedderConfig, SimulatedSegmenterConfig, WorldSource
+from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
 
 SEGMENTERS = ("yolox+depth", "sam", "simulated")
 EMBEDDERS = ("appearance+label", "clip", "simulated")
@@ -58,9 +58,16 @@ class PerceptionConfig:
             raise ValueError(f"embedder must be one of {EMBEDDERS}, got {self.embedder!r}")
 
 
-def make_segmenter(config: PerceptionConfig, world: Optional[WorldSource] = None,
-                   models: Optional[ModelsConfig] = None) -> Segmenter:
-    """The configured segmenter; `world` (World or world.json path) is used by "simulated" only;
+def _require_simulation(simulation, role: str):
+    if simulation is None:
+        raise ValueError(f'the "simulated" {role} runs only on captures of the synthetic world (no world.json beside '
+                         "the capture); use yolox+depth / appearance+label or sam / clip on real data")
+    return simulation
+
+
+def make_segmenter(config: PerceptionConfig, simulation=None, models: Optional[ModelsConfig] = None) -> Segmenter:
+    """The configured segmenter; `simulation` (backend.simulated.truth.SimulationTruth, the synthetic
+    world's side channel) is used by "simulated" only;
     `models`: where the model files are (the build's `models`; the registry's defaults when None)."""
     if config.segmenter == "yolox+depth":
         from backend.perception.depth_segments import DetectorSegmenter
@@ -71,15 +78,14 @@ def make_segmenter(config: PerceptionConfig, world: Optional[WorldSource] = None
 
         return SamSegmenter(config.sam, models)
     if config.segmenter == "simulated":
-        from backend.perception.simulated import SimulatedSegmenter
+        from backend.simulated.perception import SimulatedSegmenter
 
-        return SimulatedSegmenter(config.simulated_segmenter, world=world)
+        return SimulatedSegmenter(_require_simulation(simulation, "segmenter"), config.simulated_segmenter)
     raise ValueError(f"segmenter must be one of {SEGMENTERS}, got {config.segmenter!r}")
 
 
-def make_embedder(config: PerceptionConfig, world: Optional[WorldSource] = None,
-                  models: Optional[ModelsConfig] = None) -> Embedder:
-    """The configured embedder; "simulated" needs `world` (the capture's World or world.json path);
+def make_embedder(config: PerceptionConfig, simulation=None, models: Optional[ModelsConfig] = None) -> Embedder:
+    """The configured embedder; "simulated" needs `simulation` (the synthetic world's side channel);
     `models`: where the model files are (the build's `models`; the registry's defaults when None)."""
     if config.embedder == "appearance+label":
         from backend.perception.embedding import AppearanceLabelEmbedder
@@ -90,9 +96,7 @@ def make_embedder(config: PerceptionConfig, world: Optional[WorldSource] = None,
 
         return ClipEmbedder(config.clip, models)
     if config.embedder == "simulated":
-        if world is None:
-            raise ValueError('the "simulated" embedder needs the world of the capture (a World or a world.json path)')
-        from backend.perception.simulated import SimulatedEmbedder
+        from backend.simulated.perception import SimulatedEmbedder
 
-        return SimulatedEmbedder(world, config.simulated_embedder)
+        return SimulatedEmbedder(_require_simulation(simulation, "embedder"), config.simulated_embedder)
     raise ValueError(f"embedder must be one of {EMBEDDERS}, got {config.embedder!r}")

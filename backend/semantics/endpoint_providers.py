@@ -2,8 +2,8 @@
 
 All four roles talk through one shared `backend.llm.ChatClient` (or one per role, when the
 VLM and the LLM are different servers) and use the versioned prompt files in
-backend/llm/prompts/. They look only at pixels and text: `ImageQuery.instance` (simulation
-ground truth) is ignored.
+backend/llm/prompts/. They look only at pixels and text (`ImageQuery.source`, where the pixels
+came from, is not sent).
 
 A request that fails degrades that one answer and never the build. When the endpoint fails
 (`ChatEndpointError`: refused, unreachable or out of retries: "endpoint error: HTTP 500", "endpoint

@@ -21,8 +21,7 @@ from backend.models import ModelsConfig
 from backend.semantics.caption_rules import RuleCaptionMerger, RuleMergerConfig
 from backend.semantics.detector_captioner import DetectorCaptionerConfig
 from backend.types import BackgroundJudge, CaptionMerger, Captioner, ProviderUsage, RelationJudge
-from backend.semantics.simulated_vlm import SimulatedVlmConfig
-from shared.sim.world import World
+from backend.simulated.configs import SimulatedVlmConfig
 
 
 @dataclass
@@ -93,10 +92,11 @@ class SemanticProviders:
         return total
 
 
-def make_providers(config: SemanticProvidersConfig, world: Optional[World] = None,
+def make_providers(config: SemanticProvidersConfig, simulation=None,
                    edges: Optional[EdgeCandidateConfig] = None, delta_sample: Optional[float] = None,
                    models: Optional[ModelsConfig] = None) -> SemanticProviders:
-    """The providers `config` names; "simulated" needs the capture's synthetic world. `edges` and
+    """The providers `config` names; "simulated" needs `simulation`, the synthetic world's side
+    channel (backend.simulated.truth.SimulationTruth). `edges` and
     `delta_sample`: the build's candidate threshold (BuildConfig.edges, fusion.sample.delta_sample),
     which the geometric judge uses as the reach of "near"; `models`: where the model files are
     (the build's `models`); defaults when None."""
@@ -110,13 +110,13 @@ def make_providers(config: SemanticProvidersConfig, world: Optional[World] = Non
         clients = [vlm_client] if llm_client is vlm_client else [vlm_client, llm_client]
 
     if config.vlm == "simulated":
-        if world is None:
+        if simulation is None:
             raise ValueError("the simulated VLM runs only on captures of the synthetic world (no world.json beside the capture); "
                              "use vlm=embedded or vlm=endpoint on real data")
-        from backend.semantics.simulated_vlm import SimulatedBackgroundJudge, SimulatedCaptioner
+        from backend.simulated.vlm import SimulatedBackgroundJudge, SimulatedCaptioner
 
-        captioner: Captioner = SimulatedCaptioner(world, config.simulated_vlm)
-        background: BackgroundJudge = SimulatedBackgroundJudge(world, config.simulated_vlm)
+        captioner: Captioner = SimulatedCaptioner(simulation, config.simulated_vlm)
+        background: BackgroundJudge = SimulatedBackgroundJudge(simulation, config.simulated_vlm)
     elif config.vlm == "embedded":
         from backend.semantics.detector_captioner import DetectorCaptioner, RuleBackgroundJudge
 

@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from backend.caption_checks import MAX_CAPTION_WORDS, MAX_CONTEXT_WORDS, context_problem
 from backend.semantics.lexicon import names_something
-from backend.types import ImageQuery
+from backend.types import ImageQuery, SideBySidePixels
 
 
 @dataclass
@@ -128,20 +128,22 @@ def _fit(image: np.ndarray, height: int, width: int, nearest: bool) -> np.ndarra
     return out
 
 
-def composite_query(reshot: ImageQuery, crop: ImageQuery, height_px: int) -> ImageQuery:
-    """The re-shot (left half) beside the crop (right half): each half is `height_px` square, the
-    image scaled to fit with its aspect kept and padded with black, so the halves split at
-    width // 2. Instance images (simulation) and masks, when both halves have them, are joined
-    the same way with nearest-neighbour scaling (padding is id 0 / False)."""
-    def halves(left: np.ndarray, right: np.ndarray, nearest: bool) -> np.ndarray:
-        return np.concatenate([_fit(left, height_px, height_px, nearest), _fit(right, height_px, height_px, nearest)], axis=1)
+def side_by_side(left: np.ndarray, right: np.ndarray, height_px: int, nearest: bool) -> np.ndarray:
+    """`left` and `right` each fitted into a `height_px` square (aspect kept, padded with zeros),
+    joined left to right; `nearest` scales label-like images without mixing values."""
+    return np.concatenate([_fit(left, height_px, height_px, nearest), _fit(right, height_px, height_px, nearest)], axis=1)
 
-    rgb = halves(reshot.rgb, crop.rgb, nearest=False)
-    instance: Optional[np.ndarray] = None
-    if reshot.instance is not None and crop.instance is not None:
-        instance = halves(reshot.instance.astype(np.uint16), crop.instance.astype(np.uint16), nearest=True)
+
+def composite_query(reshot: ImageQuery, crop: ImageQuery, height_px: int) -> ImageQuery:
+    """The re-shot (left half) beside the crop (right half), by `side_by_side`, so the halves split
+    at width // 2. Masks, when both halves have them, are joined the same way with
+    nearest-neighbour scaling (padding is False); the source records both halves' sources."""
+    rgb = side_by_side(reshot.rgb, crop.rgb, height_px, nearest=False)
+    source: Optional[SideBySidePixels] = None
+    if reshot.source is not None and crop.source is not None:
+        source = SideBySidePixels(reshot.source, crop.source, height_px)
     mask: Optional[np.ndarray] = None
     if reshot.mask is not None and crop.mask is not None:
-        mask = halves(reshot.mask.astype(np.uint8), crop.mask.astype(np.uint8), nearest=True) > 0
-    return ImageQuery(rgb=rgb, instance=instance, mask=mask, kind="composite",
+        mask = side_by_side(reshot.mask.astype(np.uint8), crop.mask.astype(np.uint8), height_px, nearest=True) > 0
+    return ImageQuery(rgb=rgb, source=source, mask=mask, kind="composite",
                       detector_label=crop.detector_label, detector_score=crop.detector_score)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.mapping.objects import Crop, MapObject
-from backend.types import ImageQuery
+from backend.types import ImageQuery, RenderedPixels
 from backend.semantics.reshot_render import SplatImage, render_points, splat_radius_for
 from backend.semantics.reshot_views import (
     GRAVITY,
@@ -86,8 +86,8 @@ class RenderedView:
     """H x W bool: pixels the object's points cover."""
     depth: np.ndarray
     """H x W float32 metres, 0 where uncovered."""
-    instance: np.ndarray | None
-    """Simulation only: H x W per-point labels of the visible points (0 where uncovered), else None."""
+    point_index: np.ndarray
+    """H x W int32: which of the object's points each pixel shows, -1 where uncovered."""
     splat_radius_px: int
     """Disc radius the points were splatted with, pixels."""
 
@@ -95,9 +95,10 @@ class RenderedView:
     def camera(self) -> Pose:
         return self.view.camera
 
-    def to_image_query(self) -> ImageQuery:
-        """The re-shot as a captioner sees it (carries the instance image on simulated captures only)."""
-        return ImageQuery(rgb=self.rgb, instance=self.instance, mask=self.mask, kind="reshot")
+    def to_image_query(self, object_id: int | None = None) -> ImageQuery:
+        """The re-shot as a captioner sees it; `object_id`, the rendered object's, names where its pixels came from."""
+        source = RenderedPixels(object_id, self.point_index) if object_id is not None else None
+        return ImageQuery(rgb=self.rgb, source=source, mask=self.mask, kind="reshot")
 
 
 @dataclass(eq=False)
@@ -144,17 +145,6 @@ def _validate_colors(colors: np.ndarray, n_points: int) -> np.ndarray:
     return array
 
 
-def _validate_labels(point_labels: np.ndarray | None, n_points: int) -> np.ndarray | None:
-    if point_labels is None:
-        return None
-    array = np.asarray(point_labels)
-    if array.shape != (n_points,):
-        raise ValueError(f"point labels must be one per point ({n_points},), got shape {array.shape}")
-    if not np.issubdtype(array.dtype, np.integer):
-        raise ValueError(f"point labels must be integer instance ids, got dtype {array.dtype}")
-    return array
-
-
 def _candidates(scores: ViewScores) -> list[CandidateView]:
     rotations = Rotation.from_matrix(scores.rotations)  # one conversion for all candidates
     positions = scores.framing.center - scores.framing.distance_m * scores.directions
@@ -190,7 +180,6 @@ def render_view(
     view: CandidateView,
     framing: ObjectFraming,
     config: ReshotConfig,
-    point_labels: np.ndarray | None = None,
     splat_radius_px: int | None = None,
 ) -> RenderedView:
     """Splat the object's points into one candidate camera (inputs as validated by `reshoot`).
@@ -200,7 +189,7 @@ def render_view(
     intrinsics = config.intrinsics()
     radius = object_splat_radius(points, framing, config) if splat_radius_px is None else splat_radius_px
     image: SplatImage = render_points(
-        points, colors, view.camera, intrinsics, radius, tuple(int(c) for c in config.background_rgb), point_labels
+        points, colors, view.camera, intrinsics, radius, tuple(int(c) for c in config.background_rgb)
     )
     return RenderedView(
         view=view,
@@ -208,7 +197,7 @@ def render_view(
         rgb=image.rgb,
         mask=image.mask,
         depth=image.depth,
-        instance=image.instance,
+        point_index=image.point_index,
         splat_radius_px=image.splat_radius_px,
     )
 
@@ -218,14 +207,12 @@ def reshoot(
     colors: np.ndarray,
     prior_directions: np.ndarray | None,
     config: ReshotConfig | None = None,
-    point_labels: np.ndarray | None = None,
     directions: np.ndarray | None = None,
 ) -> ReshotResult:
     """Score the candidate cameras of one object and render its best views.
 
     points: N x 3 map frame; colors: N x 3 floats 0..1; prior_directions: M x 3 crop viewing
     directions (camera -> object), M = 0 or None for an object without crops (S_prior = 0.5).
-    point_labels: simulation only, N integer instance ids rendered into `RenderedView.instance`.
     directions: candidate viewing directions to use instead of the Fibonacci hemisphere (then the
     top views are the best min(top_k_views, len(directions))).
     """
@@ -234,19 +221,16 @@ def reshoot(
     points = validate_points(points)
     colors = _validate_colors(colors, len(points))
     prior_directions = validate_prior_directions(prior_directions)
-    point_labels = _validate_labels(point_labels, len(points))
 
     scores = score_views(points, prior_directions, config, directions)
     candidates = _candidates(scores)
     top_views = [candidates[i] for i in scores.ranking()[: config.top_k_views]]
     to_render = top_views if config.render_top_k else top_views[:1]
     radius = object_splat_radius(points, scores.framing, config)
-    rendered = [render_view(points, colors, view, scores.framing, config, point_labels, radius) for view in to_render]
+    rendered = [render_view(points, colors, view, scores.framing, config, radius) for view in to_render]
     return ReshotResult(scores=scores, candidates=candidates, top_views=top_views, rendered=rendered)
 
 
-def reshoot_map_object(
-    obj: MapObject, config: ReshotConfig | None = None, point_labels: np.ndarray | None = None
-) -> ReshotResult:
+def reshoot_map_object(obj: MapObject, config: ReshotConfig | None = None) -> ReshotResult:
     """`reshoot` a fused object, its crops' viewing directions as the prior."""
-    return reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config, point_labels)
+    return reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config)

@@ -40,8 +40,8 @@ class SplatImage:
     """H x W bool: pixels some point covers."""
     depth: np.ndarray
     """H x W float32 optical depth of the winning point, metres; 0 where uncovered (Rerun's 'no depth')."""
-    instance: np.ndarray | None
-    """H x W point labels of the winning points (0 where uncovered), when labels were given; else None."""
+    point_index: np.ndarray
+    """H x W int32: index of the point each pixel shows (the nearest one covering it), -1 where uncovered."""
     splat_radius_px: int
     """Disc radius used, pixels."""
 
@@ -85,12 +85,11 @@ def render_points(
     intrinsics: CameraIntrinsics,
     splat_radius_px: int,
     background_rgb: tuple[int, int, int] = (255, 255, 255),
-    point_labels: np.ndarray | None = None,
 ) -> SplatImage:
     """Splat N x 3 map-frame points with N x 3 colours (0..1) into the camera T_map_camera.
 
     Points behind the camera (optical z <= 0) are not drawn. Inputs are trusted (see
-    `reshot.reshoot` for the checks); `point_labels`, when given, is N integer labels.
+    `reshot.reshoot` for the checks).
     """
     height, width = intrinsics.height, intrinsics.width
     optical = camera.inverse().apply(points)
@@ -127,15 +126,12 @@ def render_points(
     rgb[covered] = np.round(np.clip(colors[winner], 0.0, 1.0) * 255.0).astype(np.uint8)
     depth_image = np.zeros(height * width, dtype=np.float32)
     depth_image[covered] = depth[nearest_rank[covered]]
-    instance = None
-    if point_labels is not None:
-        instance = np.zeros(height * width, dtype=point_labels.dtype)
-        instance[covered] = point_labels[winner]
-        instance = instance.reshape(height, width)
+    point_index = np.full(height * width, -1, dtype=np.int32)
+    point_index[covered] = winner
     return SplatImage(
         rgb=rgb.reshape(height, width, 3),
         mask=covered.reshape(height, width),
         depth=depth_image.reshape(height, width),
-        instance=instance,
+        point_index=point_index.reshape(height, width),
         splat_radius_px=splat_radius_px,
     )

@@ -45,7 +45,7 @@ from backend.caption_checks import is_sane_caption
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.factory import SemanticProviders
 from backend.semantics.lexicon import canonical, names_something, normalize
-from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, ImageQuery
+from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, FramePixels, ImageQuery
 from backend.semantics.rag import RagCandidate, RagConfig, anchor_context, composite_query, plan_rag
 from backend.semantics.reshot import ReshotResult, prior_directions_of, reshoot
 from backend.semantics.reshot_views import ReshotConfig
@@ -128,7 +128,8 @@ def crop_queries(obj: MapObject, k: int) -> list[ImageQuery]:
     for crop in obj.crops:
         if crop.image is None or crop.image.size == 0:
             continue
-        queries.append(ImageQuery(rgb=crop.image, instance=crop.instance, mask=crop.mask, kind="crop",
+        queries.append(ImageQuery(rgb=crop.image, source=FramePixels(int(crop.stamp_ns), tuple(crop.box_xyxy)),
+                                  mask=crop.mask, kind="crop",
                                   detector_label=crop.label, detector_score=float(crop.confidence) if crop.label else None))
         if len(queries) == k:
             break
@@ -178,8 +179,7 @@ def _describe_passive(result: ObjectSemantics, obj: MapObject, captions: list[st
     result.best_crop = next(i for i, c in enumerate(captions) if normalize(c) == normalize(majority))
 
 
-def describe_object(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig, text_encoder,
-                    point_labels: Optional[np.ndarray] = None) -> ObjectSemantics:
+def describe_object(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig, text_encoder) -> ObjectSemantics:
     """Captions, re-shot, uncertainty, consensus caption and background flag of one object."""
     k = config.passive_crops if config.mode == "passive" else config.crop_captions
     queries = crop_queries(obj, k)
@@ -193,8 +193,8 @@ def describe_object(obj: MapObject, providers: SemanticProviders, config: Semant
         answers, named_answers = len(captions), len(named)
         reshot_named = False
         if config.mode != "no_reshot":
-            result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot, point_labels)
-            result.reshot_caption = _caption(providers, result.reshot.best.to_image_query())
+            result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot)
+            result.reshot_caption = _caption(providers, result.reshot.best.to_image_query(obj.id))
             reshot_named = names_something(result.reshot_caption)
             answers += 1
             named_answers += int(reshot_named)
@@ -237,7 +237,7 @@ def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], 
             continue
         context = anchor_context([entries[a].final_caption for a in anchors])
         crop = item.crop_queries[item.best_crop]
-        query = crop if item.reshot is None else composite_query(item.reshot.best.to_image_query(), crop,
+        query = crop if item.reshot is None else composite_query(item.reshot.best.to_image_query(item.object_id), crop,
                                                                  config.rag.composite_height_px)
         answer = _caption(providers, query, context)
         item.rag_anchor = anchors[0]
@@ -249,13 +249,10 @@ def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], 
 
 
 def describe_objects(objects: Sequence[MapObject], providers: SemanticProviders, config: SemanticsConfig, text_encoder,
-                     point_labels: Optional[Callable[[MapObject], np.ndarray]] = None,
                      progress: Optional[Callable[[int, int], None]] = None) -> list[ObjectSemantics]:
-    """The whole stage: every object described, then rectified by RAG. `point_labels` (simulation
-    only) gives each object's per-point ground-truth ids for its re-shot's instance image."""
+    """The whole stage: every object described, then rectified by RAG."""
     def one(obj: MapObject) -> ObjectSemantics:
-        labels = point_labels(obj) if point_labels is not None else None
-        return describe_object(obj, providers, config, text_encoder, labels)
+        return describe_object(obj, providers, config, text_encoder)
 
     semantics: list[ObjectSemantics] = []
     if providers.parallel_calls > 1:

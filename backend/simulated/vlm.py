@@ -1,8 +1,9 @@
 """A simulated VLM for captures of the synthetic world: it answers from the ground-truth labels
 under the image it is shown, through a configurable confusion model. It never runs on real data.
 
-What the simulated VLM "sees" (`dominant_instance`): the ground-truth instance ids under every
-pixel of the image, i.e. the WHOLE crop, not only the object's mask. A real VLM asked for "the
+What the simulated VLM "sees" (`read_query`): the ground-truth instance ids under every pixel of
+the image, looked up from the query's pixel source in the simulation's side channel
+(`backend.simulated.truth`), i.e. the WHOLE crop, not only the object's mask. A real VLM asked for "the
 central object in the image" names what fills the picture, so an occluder that covers most of a
 crop is named instead of the object the crop was cut for (the paper's Figure 1: a vase in front
 of a table). Two refinements keep it from naming the room behind every object:
@@ -13,7 +14,7 @@ of a table). Two refinements keep it from naming the room behind every object:
   with `mask_only` the mask alone is read (when the query has one).
 
 Re-shots (kind "reshot") are read the same way from their rendered instance image: the labels
-carried by the object's fused points (`backend.semantics.world_labels`), 0 where no point was
+carried by the object's fused points (`backend.simulated.world_labels`), 0 where no point was
 splatted. Composites (kind "composite") follow the paper's layout, the re-shot on the left half
 and the best crop on the right half, at equal widths (the left `width // 2` columns are the
 re-shot); each half's pixel shares are added, so the instance that dominates both halves together
@@ -50,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.simulated.configs import SimulatedVlmConfig
+from backend.simulated.truth import SimulationTruth
 from backend.types import BackgroundJudge, Captioner, ImageQuery
 from shared.sim.world import World, WorldObject
 
@@ -77,49 +80,6 @@ LARGE_OBJECT_M = 1.2
 
 
 @dataclass
-class SimulatedVlmConfig:
-    """The simulated VLM's reading of images and its confusion model (see the module docs)."""
-
-    modifier_prob: float = 0.3
-    """Probability of putting a colour or size word in front of the name, 0..1."""
-    synonym_prob: float = 0.3
-    """Probability of answering with one of the category's synonyms (World objects' `synonyms`), 0..1."""
-    part_whole_prob: float = 0.1
-    """Probability of a part-whole slip: naming the whole for a part or a part for the whole, using
-    the world's "part of" relations (objects in none never slip), 0..1."""
-    random_error_prob: float = 0.05
-    """Probability of naming another category of the world instead, 0..1."""
-    seed: int = 0
-    """Seed of the confusion model; mixed with a hash of each query."""
-    foreground_min_fraction: float = 0.1
-    """Objects of interest beat floor, walls and ceiling when the best of them covers at least this
-    fraction of the image's labelled pixels, 0..1 (0: any object pixel wins; 1: pure pixel count)."""
-    mask_only: bool = False
-    """Read only the pixels inside the query's mask (when it has one) instead of the whole image."""
-    agreement_error_scale: float = 0.25
-    """Factor (0..1) on the random-error and part-whole probabilities when a composite's re-shot and
-    crop halves show the same dominant instance."""
-    context_error_scale: float = 0.5
-    """Factor (0..1) on the random-error and part-whole probabilities when the RAG context names the
-    object or one related to it in the world."""
-    misleading_context_prob: float = 0.1
-    """Probability (0..1) of echoing the object a context names when it names only unrelated objects."""
-    empty_caption: str = "nothing"
-    """The answer for an image with no labelled pixel at all."""
-
-    def __post_init__(self) -> None:
-        for name in (
-            "modifier_prob", "synonym_prob", "part_whole_prob", "random_error_prob", "foreground_min_fraction",
-            "agreement_error_scale", "context_error_scale", "misleading_context_prob",
-        ):  # fmt: skip
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"SimulatedVlmConfig.{name} must be in 0..1, got {value!r}")
-        if not self.empty_caption.strip():
-            raise ValueError(f"SimulatedVlmConfig.empty_caption must be a non-empty phrase, got {self.empty_caption!r}")
-
-
-@dataclass
 class Reading:
     """What the simulated VLM sees in one query."""
 
@@ -129,13 +89,18 @@ class Reading:
     """Composite only: the re-shot half and the crop half have the same dominant instance."""
 
 
-def _refuse_real_data(query: ImageQuery, who: str) -> np.ndarray:
-    if query.instance is None:
+def labels_of(truth: SimulationTruth, query: ImageQuery, who: str) -> np.ndarray:
+    """The ground-truth ids under the query's pixels, from the side channel; refuses a query whose
+    pixels the synthetic world does not know (real data)."""
+    labels = truth.labels_under(query)
+    if labels is None:
         raise ValueError(
-            f"{who} runs only on captures of the synthetic world: this {query.kind} query carries no "
-            "ground-truth instance image (real data); use a real or embedded provider instead"
+            f"{who} runs only on captures of the synthetic world: this {query.kind} query's pixels come from "
+            "nowhere the simulation knows (real data); use a real or embedded provider instead"
         )
-    return np.asarray(query.instance).astype(np.int64, copy=False)
+    if labels.shape != query.rgb.shape[:2]:
+        raise ValueError(f"{who}: the ground truth of this {query.kind} query is {labels.shape}, its image {query.rgb.shape[:2]}")
+    return np.asarray(labels).astype(np.int64, copy=False)
 
 
 def _shares(instance: np.ndarray, mask: np.ndarray | None) -> dict[int, tuple[float, int]]:
@@ -170,9 +135,10 @@ def _pick(shares: dict[int, tuple[float, int]], world: World, foreground_min_fra
     return best
 
 
-def read_query(query: ImageQuery, world: World, config: SimulatedVlmConfig, who: str = "the simulated VLM") -> Reading:
-    """The dominant ground-truth instance of a query (see the module docs for the rules)."""
-    instance = _refuse_real_data(query, who)
+def read_query(labels: np.ndarray, query: ImageQuery, world: World, config: SimulatedVlmConfig) -> Reading:
+    """The dominant ground-truth instance of a query whose pixels show `labels` (`labels_of`; see
+    the module docs for the rules)."""
+    instance = np.asarray(labels).astype(np.int64, copy=False)
     mask = query.mask if query.mask is not None else None
     if config.mask_only and mask is not None:
         instance = np.where(np.asarray(mask, dtype=bool), instance, 0)
@@ -197,10 +163,10 @@ def read_query(query: ImageQuery, world: World, config: SimulatedVlmConfig, who:
     return Reading(_pick(pooled, world, config.foreground_min_fraction), halves_agree=bool(left and left == right))
 
 
-def query_seed(query: ImageQuery, seed: int, context: str | None) -> np.random.Generator:
-    """A Generator that depends only on the seed and the query's ground truth, kind and context."""
+def query_seed(labels: np.ndarray, query: ImageQuery, seed: int, context: str | None) -> np.random.Generator:
+    """A Generator that depends only on the seed and the query's ground truth (`labels`), mask, kind and context."""
     digest = hashlib.blake2b(digest_size=16)
-    instance = np.ascontiguousarray(np.asarray(query.instance).astype(np.uint32))
+    instance = np.ascontiguousarray(np.asarray(labels).astype(np.uint32))
     digest.update(str(instance.shape).encode())
     digest.update(instance.tobytes())
     if query.mask is not None:
@@ -221,8 +187,9 @@ class SimulatedCaptioner(Captioner):
 
     name = "simulated-vlm"
 
-    def __init__(self, world: World, config: SimulatedVlmConfig | None = None) -> None:
-        self.world = world
+    def __init__(self, truth: SimulationTruth, config: SimulatedVlmConfig | None = None) -> None:
+        self.truth = truth
+        self.world = world = truth.world
         self.config = config if config is not None else SimulatedVlmConfig()
         self._objects = {o.id: o for o in world.objects}
         interest = world.objects_of_interest()
@@ -243,11 +210,12 @@ class SimulatedCaptioner(Captioner):
 
     def caption(self, image: ImageQuery, context: str | None = None) -> str:
         cfg = self.config
-        reading = read_query(image, self.world, cfg, who=f"{self.name} ({type(self).__name__})")
+        labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")
+        reading = read_query(labels, image, self.world, cfg)
         if reading.instance_id == 0:
             return cfg.empty_caption
         truth = self._objects[reading.instance_id]
-        rng = query_seed(image, cfg.seed, context)
+        rng = query_seed(labels, image, cfg.seed, context)
         error_scale = cfg.agreement_error_scale if reading.halves_agree else 1.0
         mentioned: list[WorldObject] = []
         relevant = False
@@ -298,11 +266,13 @@ class SimulatedBackgroundJudge(BackgroundJudge):
 
     name = "simulated-background"
 
-    def __init__(self, world: World, config: SimulatedVlmConfig | None = None) -> None:
-        self.world = world
+    def __init__(self, truth: SimulationTruth, config: SimulatedVlmConfig | None = None) -> None:
+        self.truth = truth
+        self.world = truth.world
         self.config = config if config is not None else SimulatedVlmConfig()
-        self._structural = {o.id for o in world.objects if o.structural}
+        self._structural = {o.id for o in self.world.objects if o.structural}
 
     def is_background(self, image: ImageQuery, caption: str) -> bool:
-        reading = read_query(image, self.world, self.config, who=f"{self.name} ({type(self).__name__})")
+        labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")
+        reading = read_query(labels, image, self.world, self.config)
         return reading.instance_id in self._structural

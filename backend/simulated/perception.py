@@ -1,7 +1,8 @@
 """Simulated perception: ground-truth masks and embeddings of the synthetic world, with noise.
 
-These providers read `PosedFrame.instance`, the ground-truth instance image that only captures
-of the synthetic world (`rag3dsg sim`) carry; they refuse any other frame. They exist to measure
+These providers read the ground-truth instance image of each frame from the simulation's side
+channel (`backend.simulated.truth.SimulationTruth`, keyed by the frame's stamp), which only
+captures of the synthetic world (`rag3dsg sim`) have; they refuse any other frame. They exist to measure
 the mapping stages against known answers, not to stand in for a real model on real data.
 
 Randomness: each frame draws from `numpy.random.default_rng([seed, frame.index])`, so a frame's
@@ -11,43 +12,30 @@ output depends on the seed and the frame alone, not on the order frames are proc
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Optional, Union
+from typing import Optional
 
 import cv2
 import numpy as np
 
 from backend.ingest.frames import PosedFrame
 from backend.perception.base import Detection, Embedder, Segmenter
-from shared.sim.world import World
+from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
+from backend.simulated.truth import SimulationTruth, instance_votes
 
-WorldSource = Union[World, str, Path]
 NOTHING_CATEGORY = "<no ground-truth object>"
 """Category whose vector a segment gets when it covers only instance id 0."""
 
 
-def _require_instance(frame: PosedFrame) -> np.ndarray:
-    if frame.instance is None:
+def _require_instance(truth: SimulationTruth, frame: PosedFrame) -> np.ndarray:
+    if not truth.has_instance(frame.stamp_ns):
         raise ValueError(
             f"frame {frame.index} has no ground-truth instance image: simulated providers run only on "
             "captures of the synthetic world (use yolox+depth / appearance+label or sam / clip on real data)"
         )
-    if frame.instance.shape != frame.rgb.shape[:2]:
-        raise ValueError(f"instance image shape {frame.instance.shape} does not match the colour image {frame.rgb.shape[:2]}")
-    return frame.instance
-
-
-def _load_world(world: Optional[WorldSource]) -> Optional[World]:
-    if world is None or isinstance(world, World):
-        return world
-    return World.load(world)
-
-
-def gt_votes(instance: np.ndarray, mask: np.ndarray) -> dict[int, int]:
-    """Ground-truth instance id -> pixel count under the mask (id 0, "no object", left out)."""
-    ids, counts = np.unique(instance[mask], return_counts=True)
-    return {int(i): int(c) for i, c in zip(ids, counts) if i != 0}
+    instance = truth.instance_at(frame.stamp_ns)
+    if instance.shape != frame.rgb.shape[:2]:
+        raise ValueError(f"instance image shape {instance.shape} does not match the colour image {frame.rgb.shape[:2]}")
+    return instance
 
 
 def _tight_box(mask: np.ndarray) -> tuple[int, int, int, int]:
@@ -66,54 +54,19 @@ def touching_pairs(instance: np.ndarray, ids: set[int]) -> list[tuple[int, int]]
     return sorted(pairs)
 
 
-@dataclass
-class SimulatedSegmenterConfig:
-    """Noise applied to the ground-truth instance masks (all off: the exact masks)."""
-
-    seed: int = 0
-    """Seed of the per-frame generators."""
-    split_prob: float = 0.0
-    """Over-segmentation: probability that a mask is cut in two along a random line through its centroid."""
-    merge_prob: float = 0.0
-    """Under-segmentation: probability that a touching pair of masks (each not yet merged) becomes one."""
-    jitter_px: int = 0
-    """Mask boundary noise: each mask is eroded or dilated by a radius drawn uniformly from -jitter_px..jitter_px."""
-    min_pixels: int = 0
-    """Missed small objects: masks with fewer pixels (before the noise) are not reported."""
-    confidence_mean: float = 0.95
-    """Mean reported confidence, 0..1."""
-    confidence_sigma: float = 0.0
-    """Standard deviation of the Gaussian confidence noise (clipped to 0..1)."""
-    include_structural: bool = True
-    """Report floor, walls and ceiling too (as SAM would); needs the world to know which ids they are."""
-    with_labels: bool = False
-    """Label each mask with its dominant instance's category (a perfect detector); False mimics SAM (None)."""
-
-    def __post_init__(self) -> None:
-        for name in ("split_prob", "merge_prob", "confidence_mean"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in 0..1, got {getattr(self, name)}")
-        for name in ("jitter_px", "min_pixels"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.confidence_sigma < 0:
-            raise ValueError(f"confidence_sigma must be >= 0, got {self.confidence_sigma}")
-
-
 class SimulatedSegmenter(Segmenter):
     """"simulated": the synthetic world's ground-truth instance masks with configurable noise."""
 
     name = "simulated"
 
-    def __init__(self, config: Optional[SimulatedSegmenterConfig] = None, world: Optional[WorldSource] = None):
+    def __init__(self, truth: SimulationTruth, config: Optional[SimulatedSegmenterConfig] = None):
         self.config = config or SimulatedSegmenterConfig()
-        self.world = _load_world(world)
-        if self.world is None and (self.config.with_labels or not self.config.include_structural):
-            raise ValueError("with_labels=True or include_structural=False needs the world (world.json) of the capture")
-        self._structural = {o.id for o in self.world.objects if o.structural} if self.world else set()
+        self.truth = truth
+        self.world = truth.world
+        self._structural = {o.id for o in self.world.objects if o.structural}
 
     def segment(self, frame: PosedFrame) -> list[Detection]:
-        instance = _require_instance(frame)
+        instance = _require_instance(self.truth, frame)
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, frame.index])
         ids, counts = np.unique(instance, return_counts=True)
@@ -130,14 +83,14 @@ class SimulatedSegmenter(Segmenter):
         detections = []
         for mask in masks:
             mask = self._jitter(mask, rng)
-            votes = gt_votes(instance, mask)
+            votes = instance_votes(instance, mask)
             confidence = float(np.clip(rng.normal(cfg.confidence_mean, cfg.confidence_sigma), 0.0, 1.0))
             label = None
             if cfg.with_labels and votes:
                 label = self.world.object(max(votes, key=lambda k: (votes[k], -k))).category
             detections.append(
                 Detection(mask=mask, box_xyxy=_tight_box(mask), confidence=confidence, label=label,
-                          source="simulated", gt_votes=votes)
+                          source="simulated")
             )
         return detections
 
@@ -180,26 +133,6 @@ class SimulatedSegmenter(Segmenter):
         return out if out.any() else mask
 
 
-@dataclass
-class SimulatedEmbedderConfig:
-    """Ground-truth-derived embeddings: category vector + instance offset + observation noise."""
-
-    seed: int = 0
-    """Seed of the instance offsets and the per-frame observation noise."""
-    dim: int = 512
-    """Embedding length (CLIP ViT-B/32 and ViT-L/14 give 512 and 768)."""
-    instance_sigma: float = 0.3
-    """Length (expected norm) of each instance's fixed offset from its category vector (unit)."""
-    observation_sigma: float = 0.2
-    """Length (expected norm) of the fresh noise added to every observation."""
-
-    def __post_init__(self) -> None:
-        if self.dim < 2:
-            raise ValueError(f"dim must be >= 2, got {self.dim}")
-        if self.instance_sigma < 0 or self.observation_sigma < 0:
-            raise ValueError(f"sigmas must be >= 0, got {self.instance_sigma}, {self.observation_sigma}")
-
-
 def category_vector(category: str, dim: int) -> np.ndarray:
     """A fixed random unit vector per category name (seeded by the SHA-256 of the name)."""
     seed = int.from_bytes(hashlib.sha256(category.encode("utf-8")).digest()[:8], "little")
@@ -214,14 +147,14 @@ class SimulatedEmbedder(Embedder):
     segment spanning several instances (under-segmentation) gets the pixel-weighted mix of their
     noise-free vectors; one over no instance at all (id 0 only) gets the "nothing" category's
     vector. Noise vectors have i.i.d. N(0, sigma^2 / dim) components (norm about sigma).
-    Also fills Detection.gt_votes from the instance image.
     """
 
     name = "simulated"
 
-    def __init__(self, world: WorldSource, config: Optional[SimulatedEmbedderConfig] = None):
+    def __init__(self, truth: SimulationTruth, config: Optional[SimulatedEmbedderConfig] = None):
         self.config = config or SimulatedEmbedderConfig()
-        self.world = _load_world(world)
+        self.truth = truth
+        self.world = truth.world
         self.dim = self.config.dim
         self._instance_vectors: dict[int, np.ndarray] = {}
 
@@ -235,11 +168,10 @@ class SimulatedEmbedder(Embedder):
         return self._instance_vectors[instance_id]
 
     def embed(self, frame: PosedFrame, detections: list[Detection]) -> None:
-        instance = _require_instance(frame)
+        instance = _require_instance(self.truth, frame)
         rng = np.random.default_rng([self.config.seed, frame.index, 1])
         for detection in detections:
-            votes = gt_votes(instance, detection.mask)
-            detection.gt_votes = votes
+            votes = instance_votes(instance, detection.mask)
             noise = rng.standard_normal(self.dim) * (self.config.observation_sigma / np.sqrt(self.dim))
             if votes:
                 total = sum(votes.values())

@@ -1,15 +1,23 @@
-"""The subcommand dispatch both command lines use (`rag3dsg ...` and `edge-agent ...`)."""
+"""The subcommand dispatch both command lines use (`rag3dsg ...` and `edge-agent ...`).
+
+Each command parses its flags with shared/config.py `parse_cli`. `dispatch` turns what a command
+ends with into an exit code: its return value; a parser's exit (`--help` 0, a usage error 2);
+a user error (shared/errors.py `UserError`, or a missing, existing or forbidden path) as one
+line `PROG COMMAND: error: ...` and 2. Any other exception is a bug: it propagates with its
+traceback.
+"""
 
 from __future__ import annotations
 
 import sys
 from typing import Callable, Mapping, Sequence
 
+from shared.errors import UserError
+
 Command = Callable[[Sequence[str]], int]
 
-# Errors that mean "the user asked for something that cannot be done": printed as one line,
-# not as a traceback. Anything else is a bug and keeps its traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileExistsError, FileNotFoundError, PermissionError)
+USER_ERRORS: tuple[type[BaseException], ...] = (UserError, FileExistsError, FileNotFoundError, PermissionError)
+"""Printed as one line with exit code 2; everything else keeps its traceback."""
 
 
 def usage(prog: str, commands: Mapping[str, tuple[Command, str]]) -> str:
@@ -19,8 +27,18 @@ def usage(prog: str, commands: Mapping[str, tuple[Command, str]]) -> str:
     return "\n".join(lines)
 
 
+def _exit_code(code: object) -> int:
+    """The process exit code `sys.exit(code)` would give."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
 def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Sequence[str] | None = None) -> int:
-    """Run `prog COMMAND args...`; return the process exit code (2 for a usage or input error)."""
+    """Run `prog COMMAND args...`; return the process exit code (2 for a usage or user error)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage(prog, commands))
@@ -31,6 +49,9 @@ def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Seque
         return 2
     try:
         return commands[name][0](rest)
+    except SystemExit as exit_:  # the parser's --help or usage error
+        return _exit_code(exit_.code)
     except USER_ERRORS as exc:
-        print(f"{prog} {name}: error: {exc}", file=sys.stderr)
+        message = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        print(f"{prog} {name}: error: {message}", file=sys.stderr)
         return 2

@@ -3,13 +3,15 @@ beside every run's outputs with each field's docstring as a comment.
 
 A config is a plain dataclass (nested dataclasses allowed) whose every field is followed by a
 docstring, as in shared/camera.py. The same docstrings become `--help` text (tyro reads them)
-and comments in saved configs (`field_docs` reads them with `ast`).
+and comments in saved configs (`field_docs` reads them with `ast`). A config checks its values
+when it is built (`__post_init__`, raising shared/errors.py `ConfigError`); there is no
+separate validate() to remember.
 
-Loading starts from the dataclass defaults, so a YAML file or an override that sets one nested
-field keeps the others at the defaults the *parent* declares (a `default_factory` that builds a
-non-default child is honoured), then merges the file, then the overrides, then builds the
-object with dacite (strict: unknown keys and wrong types are errors, reported with the file or
-override and the dotted field path).
+Loading starts from the dataclass defaults, so a YAML file that sets one nested field keeps the
+others at the defaults the *parent* declares (a `default_factory` that builds a non-default
+child is honoured), then merges the file, then builds the object with dacite (strict: unknown
+keys and wrong types are errors, reported with the file and the dotted field path). On the
+command line (`parse_cli`) the flags are applied on top of that, by tyro.
 """
 
 from __future__ import annotations
@@ -29,16 +31,14 @@ from typing import Any, Mapping, Sequence, TypeVar
 import dacite
 import yaml
 
+from shared.errors import ConfigError
+
 T = TypeVar("T")
 
 __all__ = [
     "ConfigError", "load_config", "config_to_dict", "config_to_yaml", "save_config", "field_docs",
     "missing_field_docs", "parse_cli",
 ]
-
-
-class ConfigError(ValueError):
-    """A configuration file, override or value that cannot become the requested config."""
 
 
 # introspection ------------------------------------------------------------------------
@@ -170,10 +170,10 @@ def _defaults(cls: type) -> dict[str, Any]:
 
 # merging ------------------------------------------------------------------------------
 class _Merge:
-    """Plain data for one config class, built up from defaults, a file and overrides.
+    """Plain data for one config class, built up from its defaults and a file.
 
     Remembers which source set each dotted path so a type error found later by dacite can name
-    the file or override the bad value came from.
+    the file the bad value came from.
     """
 
     def __init__(self, cls: type, default_source: str) -> None:
@@ -247,33 +247,6 @@ _DACITE = dacite.Config(strict=True, check_types=True, cast=[tuple, enum.Enum],
                         type_hooks={float: _as_float, Path: _as_path})
 
 
-def _parse_override(text: str) -> tuple[list[str], Any]:
-    key, sep, raw = text.partition("=")
-    parts = key.strip().split(".")
-    if not sep or not all(parts):
-        raise ConfigError(f"override {text!r} must look like 'dotted.key=value'")
-    try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError:
-        value = raw  # not YAML (e.g. 'a: b: c'): take the text as it is
-    return parts, value
-
-
-def _check_override_path(cls: type, parts: list[str], text: str) -> None:
-    """Overrides may only descend through nested configs; a dict-valued field is set as a whole."""
-    klass = cls
-    for depth, part in enumerate(parts[:-1]):
-        names = [f.name for f in _init_fields(klass)]
-        path = ".".join(parts[: depth + 1])
-        if part not in names:
-            raise ConfigError(f"override {text!r}: unknown field '{path}' (fields of {klass.__name__}: {', '.join(names)})")
-        nested = _nested_dataclass(_hints(klass)[part])
-        if nested is None:
-            raise ConfigError(f"override {text!r}: field '{path}' is a {_type_name(_hints(klass)[part])}, "
-                              f"not a nested config; set it as a whole with {path}=<value>")
-        klass = nested
-
-
 # loading ------------------------------------------------------------------------------
 def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
@@ -304,21 +277,22 @@ def nan_fields(cfg: Any, prefix: str = "") -> list[str]:
     return found
 
 
-def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] | None = None) -> T:
-    """Build a `cls` from its defaults, the YAML file `path` and 'dotted.key=value' overrides."""
+def load_config(cls: type[T], path: str | Path | None = None) -> T:
+    """Build a `cls` from its defaults and the YAML file `path` (None: the defaults alone)."""
     _require_dataclass_type(cls)
-    if isinstance(overrides, str):
-        raise TypeError("overrides must be a list of 'dotted.key=value' strings, not one string")
+    return _build(cls, _merged(cls, path))
+
+
+def _merged(cls: type, path: str | Path | None) -> _Merge:
     merge = _Merge(cls, str(path) if path is not None else f"defaults of {cls.__name__}")
     if path is not None:
         merge.apply(_read_yaml(Path(path)), str(path))
-    for text in overrides or ():
-        parts, value = _parse_override(text)
-        _check_override_path(cls, parts, text)
-        update: dict[str, Any] = {parts[-1]: value}
-        for part in reversed(parts[:-1]):
-            update = {part: update}
-        merge.apply(update, f"override {text!r}")
+    return merge
+
+
+def _build(cls: type[T], merge: _Merge, name: str | None = None) -> T:
+    """`cls` from the merged data, every error a ConfigError that names the source and the field."""
+    name = name or cls.__name__
     try:
         config = dacite.from_dict(cls, merge.data, config=_DACITE)
     except dacite.WrongTypeError as error:
@@ -332,8 +306,8 @@ def load_config(cls: type[T], path: str | Path | None = None, overrides: Sequenc
         raise ConfigError(f"{merge.default_source}: missing required field '{error.field_path}'") from None
     except dacite.DaciteError as error:
         raise ConfigError(f"{merge.default_source}: {error}") from None
-    except (TypeError, ValueError) as error:  # a __post_init__ check or a failed cast
-        raise ConfigError(f"{merge.default_source}: invalid {cls.__name__}: {error}") from None
+    except (TypeError, ValueError) as error:  # a __post_init__ check (ConfigError is one) or a failed cast
+        raise ConfigError(f"{merge.default_source}: invalid {name}: {error}") from None
     bad = nan_fields(config)
     if bad:
         raise ConfigError(f"{merge.default_source}: NaN is not a value for {', '.join(bad)}")
@@ -387,12 +361,38 @@ def save_config(cfg: Any, path: str | Path) -> Path:
 
 
 # command line -------------------------------------------------------------------------
+def _cli_default(cls: type, merge: _Merge) -> Any:
+    """The `cls` instance tyro starts from: the defaults merged with the file.
+
+    A field without a default that the file does not give either is set to tyro.MISSING, which
+    tyro then asks for on the command line (a required positional argument or flag). Such an
+    instance is only read by tyro, never used: it is made without calling `cls.__init__` (its
+    given fields come from a dataclass of those fields alone, so nested configs are built and
+    checked), and `cls` checks itself when tyro builds the real one from the arguments.
+    """
+    import tyro
+
+    init_fields = _init_fields(cls)
+    if all(f.name in merge.data for f in init_fields):
+        return _build(cls, merge)
+    given = [f for f in init_fields if f.name in merge.data]
+    partial = dataclasses.make_dataclass(f"{cls.__name__}Given", [(f.name, _hints(cls)[f.name]) for f in given])
+    built = _build(partial, merge, name=cls.__name__)
+    default = object.__new__(cls)
+    for f in init_fields:
+        object.__setattr__(default, f.name, getattr(built, f.name) if f.name in merge.data else tyro.MISSING)
+    return default
+
+
 def parse_cli(cls: type[T], args: Sequence[str] | None = None, description: str | None = None,
               prog: str | None = None) -> T:
-    """`[--config FILE.yaml] [--field.name VALUE ...]` -> a `cls`; flags override the file.
+    """`[--config FILE.yaml] [POSITIONAL ...] [--field.name VALUE ...]` -> a `cls`; flags override the file.
 
-    Every field becomes a tyro flag whose help is its docstring; `--config` is read first
-    and supplies the defaults those flags start from.
+    Every field becomes a tyro argument whose help is its docstring: a flag, or a positional
+    argument where the field is marked `tyro.conf.Positional` (other tyro markers, such as
+    `tyro.conf.arg(aliases=...)`, apply as well). `--config` is read first and supplies the
+    defaults those arguments start from; a required field the file gives becomes optional.
+    A bad value (a type error, a failed `__post_init__` check, NaN) is a usage error: exit 2.
     """
     import sys
 
@@ -405,12 +405,12 @@ def parse_cli(cls: type[T], args: Sequence[str] | None = None, description: str 
     pre.add_argument("--config", type=Path, default=None)
     known, remaining = pre.parse_known_args(list(sys.argv[1:] if args is None else args))
     try:
-        loaded = load_config(cls, known.config)
+        default = _cli_default(cls, _merged(cls, known.config))
     except ConfigError as error:
         pre.error(str(error))
     text = description if description is not None else (_class_source_docs(cls)[0] or cls.__name__)
-    text += "\n\nStart from a YAML file with --config FILE.yaml; the flags below override it."
-    config = tyro.cli(cls, args=remaining, default=loaded, description=text, prog=prog)
+    text += "\n\nStart from a YAML file with --config FILE.yaml; the arguments below override it."
+    config = tyro.cli(cls, args=remaining, default=default, description=text, prog=prog)
     bad = nan_fields(config)
     if bad:
         pre.error(f"NaN is not a value for --{', --'.join(name.replace('_', '-') for name in bad)}")

@@ -1,4 +1,4 @@
-"""shared.config: YAML + overrides -> typed configs, self-documenting saves, the CLI."""
+"""shared.config: YAML -> typed configs, self-documenting saves, the CLI (file, then flags)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
+from typing import Annotated
 
 import pytest
+import tyro
 
 from shared.camera import CameraIntrinsics
 from shared.config import (
@@ -20,6 +22,7 @@ from shared.config import (
     parse_cli,
     save_config,
 )
+from shared.errors import UserError
 from shared.frames import Extrinsics
 
 
@@ -100,6 +103,22 @@ class NeedsRobot:
     """Frames."""
 
 
+@dataclass
+class Job:
+    """A command config with a required positional argument, a positional with a default and a check."""
+
+    source: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="SOURCE")]]
+    """Where to read from."""
+    target: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="TARGET")]] = Path("out")
+    """Where to write."""
+    retries: int = 0
+    """Tries after the first."""
+
+    def __post_init__(self) -> None:
+        if self.retries < 0:
+            raise ConfigError(f"retries must be >= 0, got {self.retries}")
+
+
 def write(tmp_path: Path, text: str, name: str = "office.yaml") -> Path:
     path = tmp_path / name
     path.write_text(text)
@@ -128,18 +147,19 @@ def test_yaml_1_1_exponent_text_is_a_float(tmp_path):
     assert load_config(RunConfig, write(tmp_path, "imu: {rate_hz: 1e3}\n")).imu.rate_hz == 1000.0
 
 
-def test_overrides(tmp_path):
-    path = write(tmp_path, "frames: 3\nimu:\n  rate_hz: 400\n")
-    cfg = load_config(RunConfig, path, ["imu.rate_hz=100", "camera.cx=1.5", "name=corridor", "tags={a: b}",
-                                        "imu.gyro_bias=[0.1, 0.2, 0.3]", "note=null"])
-    assert cfg.frames == 3 and cfg.imu.rate_hz == 100.0 and cfg.camera.cx == 1.5 and cfg.camera.fx == 600.0
-    assert cfg.name == "corridor" and cfg.tags == {"a": "b"} and cfg.imu.gyro_bias == (0.1, 0.2, 0.3)
+def test_flags_override_the_file_and_keep_its_other_values(tmp_path):
+    path = write(tmp_path, "frames: 3\nimu:\n  rate_hz: 400\n  port: a/b\n")
+    cfg = parse_cli(RunConfig, ["--config", str(path), "--imu.rate-hz", "100", "--camera.cx", "1.5", "--name", "corridor",
+                                "--tags.site", "hall", "--imu.gyro-bias", "0.1", "0.2", "0.3", "--note", "None"])
+    assert cfg.frames == 3 and cfg.imu.rate_hz == 100.0 and cfg.imu.port == Path("a/b")
+    assert cfg.camera.cx == 1.5 and cfg.camera.fx == 600.0  # the parent's default for the rest of the section
+    assert cfg.name == "corridor" and cfg.tags == {"site": "hall"} and cfg.imu.gyro_bias == (0.1, 0.2, 0.3)
     assert cfg.note is None
 
 
 def test_save_load_round_trip_and_comments(tmp_path):
-    cfg = load_config(RunConfig, None, ["imu.rate_hz=123.25", "mode=offline", "note='multi\nline: text'",
-                                        "tags={'x y': '1', z: 'true'}"])
+    cfg = RunConfig(imu=ImuSection(rate_hz=123.25), mode=Mode.OFFLINE, note="multi\nline: text",
+                    tags={"x y": "1", "z": "true"})
     out = save_config(cfg, tmp_path / "run" / "config.yaml")
     text = out.read_text()
     assert load_config(RunConfig, out) == cfg
@@ -177,7 +197,7 @@ def test_optional_nested_section(tmp_path):
     cfg = load_config(RunConfig, write(tmp_path, "spare_imu:\n  rate_hz: 5\n"))
     assert cfg.spare_imu == ImuSection(rate_hz=5.0)
     assert load_config(RunConfig, save_config(cfg, tmp_path / "saved.yaml")) == cfg
-    assert load_config(RunConfig, None, ["spare_imu.port=x"]).spare_imu == ImuSection(port=Path("x"))
+    assert load_config(RunConfig, write(tmp_path, "spare_imu:\n  port: x\n")).spare_imu == ImuSection(port=Path("x"))
     assert "spare_imu: null\n" in config_to_yaml(RunConfig())
     with pytest.raises(ConfigError, match=r"office\.yaml: unknown field 'spare_imu\.rate'"):
         load_config(RunConfig, write(tmp_path, "spare_imu:\n  rate: 5\n"))
@@ -185,7 +205,6 @@ def test_optional_nested_section(tmp_path):
 
 def test_required_fields(tmp_path):
     assert load_config(NeedsRobot, write(tmp_path, "robot: scout\n")) == NeedsRobot("scout")
-    assert load_config(NeedsRobot, None, ["robot=scout"]).robot == "scout"
     with pytest.raises(ConfigError, match=r"office\.yaml: missing required field 'robot'"):
         load_config(NeedsRobot, write(tmp_path, "frames: 2\n"))
 
@@ -224,26 +243,6 @@ def test_wrong_types_name_file_and_path(tmp_path, text, field_path, expected, go
     assert message.endswith(f"got {got}"), message
 
 
-def test_override_errors_name_the_override(tmp_path):
-    path = write(tmp_path, "frames: 3\n")
-    with pytest.raises(ConfigError, match=r"override 'imu\.rate_hz=fast': field 'imu\.rate_hz' expects float, got 'fast'"):
-        load_config(RunConfig, path, ["imu.rate_hz=fast"])
-    with pytest.raises(ConfigError, match=r"override 'camera\.fxx=1': unknown field 'camera\.fxx'"):
-        load_config(RunConfig, path, ["camera.fxx=1"])
-    with pytest.raises(ConfigError, match=r"override 'cam\.fx=1': unknown field 'cam'"):
-        load_config(RunConfig, path, ["cam.fx=1"])
-    with pytest.raises(ConfigError, match=r"override 'tags\.site=x': field 'tags' is a dict\[str, str\], not a nested config"):
-        load_config(RunConfig, path, ["tags.site=x"])
-    with pytest.raises(ConfigError, match=r"must look like 'dotted\.key=value'"):
-        load_config(RunConfig, path, ["frames"])
-    with pytest.raises(ConfigError, match=r"must look like 'dotted\.key=value'"):
-        load_config(RunConfig, path, ["imu..rate_hz=1"])
-    # a bad value in the file that an override replaces is no error, and vice versa the file is named
-    assert load_config(RunConfig, write(tmp_path, "frames: x\n", "bad.yaml"), ["frames=4"]).frames == 4
-    with pytest.raises(ConfigError, match=r"bad\.yaml: field 'frames'"):
-        load_config(RunConfig, tmp_path / "bad.yaml", ["imu.rate_hz=1"])
-
-
 def test_file_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"config file not found: .*nope\.yaml"):
         load_config(RunConfig, tmp_path / "nope.yaml")
@@ -251,8 +250,6 @@ def test_file_errors(tmp_path):
         load_config(RunConfig, write(tmp_path, "- 1\n", "list.yaml"))
     with pytest.raises(ConfigError, match=r"broken\.yaml: not valid YAML"):
         load_config(RunConfig, write(tmp_path, "a: [1\n", "broken.yaml"))
-    with pytest.raises(TypeError, match="list of"):
-        load_config(RunConfig, None, "frames=1")  # type: ignore[arg-type]
 
 
 def test_field_docs_and_inheritance():
@@ -305,7 +302,7 @@ def test_nan_is_refused_for_any_field_from_a_file_an_override_or_a_flag(tmp_path
 
     assert nan_fields(BuildConfig()) == []
     with pytest.raises(ConfigError, match="fusion.delta_sim"):
-        load_config(BuildConfig, overrides=["fusion.delta_sim=nan"])
+        load_config(BuildConfig, write(tmp_path, "fusion:\n  delta_sim: .nan\n", "nan.yaml"))
     path = tmp_path / "c.yaml"
     path.write_text("providers:\n  geometric:\n    support_gap_m: .nan\n")
     with pytest.raises(ConfigError, match="support_gap_m"):
@@ -313,3 +310,41 @@ def test_nan_is_refused_for_any_field_from_a_file_an_override_or_a_flag(tmp_path
     with pytest.raises(SystemExit):
         parse_cli(BuildConfig, ["--fusion.delta-sim", "nan"], prog="rag3dsg build")
     assert "NaN is not a value for --fusion.delta-sim" in capsys.readouterr().err
+
+
+def test_config_error_is_a_user_error_and_a_value_error():
+    assert issubclass(ConfigError, UserError) and issubclass(ConfigError, ValueError)
+
+
+def test_parse_cli_required_field_from_a_flag_or_the_file(tmp_path, capsys):
+    assert parse_cli(NeedsRobot, ["--robot", "scout"]) == NeedsRobot("scout")
+    assert parse_cli(NeedsRobot, ["--config", str(write(tmp_path, "robot: r2\n"))]) == NeedsRobot("r2")
+    with pytest.raises(SystemExit) as exit_info:
+        parse_cli(NeedsRobot, ["--frames", "2"], prog="needs")
+    assert exit_info.value.code == 2 and "--robot" in capsys.readouterr().err
+
+
+def test_parse_cli_positional_fields(tmp_path, capsys):
+    assert parse_cli(Job, ["in"]) == Job(Path("in"))
+    assert parse_cli(Job, ["in", "there", "--retries", "2"]) == Job(Path("in"), Path("there"), 2)
+    # the file gives the required positional, so it may be left out; one given still overrides it
+    path = write(tmp_path, "source: from_file\nretries: 1\n", "job.yaml")
+    assert parse_cli(Job, ["--config", str(path)]) == Job(Path("from_file"), retries=1)
+    assert parse_cli(Job, ["--config", str(path), "mine"]) == Job(Path("mine"), retries=1)
+    with pytest.raises(SystemExit) as exit_info:
+        parse_cli(Job, ["--help"], prog="job")
+    assert exit_info.value.code == 0
+    usage = capsys.readouterr().out.splitlines()[0]
+    assert usage.startswith("usage: job ") and "SOURCE TARGET" in usage and "--source" not in usage, usage
+    with pytest.raises(SystemExit) as exit_info:
+        parse_cli(Job, [], prog="job")
+    assert exit_info.value.code == 2 and "SOURCE" in capsys.readouterr().err
+
+
+def test_parse_cli_reports_a_failed_check_as_a_usage_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        parse_cli(Job, ["in", "--retries", "-1"], prog="job")
+    assert exit_info.value.code == 2 and "retries must be >= 0, got -1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # the same check, on a value from the file
+        parse_cli(Job, ["--config", str(write(tmp_path, "source: a\nretries: -3\n", "bad.yaml"))], prog="job")
+    assert exit_info.value.code == 2 and "bad.yaml" in capsys.readouterr().err

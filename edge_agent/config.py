@@ -22,6 +22,8 @@ from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
 from edge_agent.sync.pairing import PairingConfig
 from edge_agent.sync.poses import PoseConfig
+from shared.errors import ConfigError
+from shared.topics import validate_robot_name
 
 
 @dataclass
@@ -43,6 +45,15 @@ class SimSourceConfig:
     record_ground_truth: bool = True
     """Record the synthetic world's instance images on /sim/instance (off: only what a real robot records)."""
 
+    def __post_init__(self) -> None:
+        if self.scene is not None:
+            from shared.sim.scenes import SCENES
+
+            if self.scene not in SCENES:
+                raise ConfigError(f"unknown scene {self.scene!r} for --sim; choose one of {', '.join(SCENES)}")
+        if not self.seconds > 0:
+            raise ConfigError(f"sim.seconds must be positive, got {self.seconds!r}")
+
 
 @dataclass
 class QueueConfig:
@@ -50,6 +61,10 @@ class QueueConfig:
 
     image_capacity: int = 60
     """Colour and depth frames waiting to be written (2 s at 30 Hz each); beyond it the oldest is dropped and counted."""
+
+    def __post_init__(self) -> None:
+        if self.image_capacity < 2:
+            raise ConfigError(f"queues.image_capacity must be at least 2, got {self.image_capacity!r}")
 
 
 @dataclass
@@ -62,6 +77,10 @@ class HealthConfig:
     """Also print a one-line summary per report."""
     stale_after_s: float = 2.0
     """A stream silent for this long is reported as an error."""
+
+    def __post_init__(self) -> None:
+        if not self.interval_s > 0:
+            raise ConfigError(f"health.interval_s must be positive, got {self.interval_s!r}")
 
 
 @dataclass
@@ -106,15 +125,7 @@ class AgentConfig:
     stream: StreamConfig = field(default_factory=StreamConfig)
     """Live streaming over Zenoh with backfill (off unless stream.enabled)."""
 
-    def validate(self) -> None:
-        from shared.topics import validate_robot_name
-
+    def __post_init__(self) -> None:
         validate_robot_name(self.robot)
         if not 0 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg_quality must be 0..100, got {self.jpeg_quality}")
-        if self.queues.image_capacity < 2:
-            raise ValueError(f"queues.image_capacity must be at least 2, got {self.queues.image_capacity}")
-        if self.health.interval_s <= 0:
-            raise ValueError(f"health.interval_s must be positive, got {self.health.interval_s}")
-        self.recorder.validate()
-        self.stream.validate()
+            raise ConfigError(f"jpeg_quality must be 0..100, got {self.jpeg_quality!r}")

@@ -86,13 +86,15 @@ class EdgePipeline:
 
     def __init__(self, config: AgentConfig, sources: Sequence[SensorSource], T_map_odom: Pose | None = None,
                  virtual_time: bool = False) -> None:
-        config.validate()
         self.config = config
         self.sources = list(sources)
         self.virtual_time = virtual_time
+        # The streamer first: a missing or short stream key fails before a capture directory is made.
+        self.streamer = EdgeStreamer(config.robot, config.stream) if config.stream.enabled else None
         self.recorder = McapRecorder(config.recorder)
         save_config(config, self.recorder.capture_dir / "agent_config.yaml")
-        self.streamer = EdgeStreamer(config.robot, config.stream).attach(self.recorder) if config.stream.enabled else None
+        if self.streamer is not None:
+            self.streamer.attach(self.recorder)
         # A replay as fast as possible waits for room instead of dropping: no device is waiting.
         self.queues = {
             "color": SampleQueue("color", config.queues.image_capacity // 2, block_when_full=virtual_time),

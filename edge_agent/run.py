@@ -11,6 +11,7 @@ from pathlib import Path
 from edge_agent.config import AgentConfig
 from edge_agent.pipeline import CaptureSummary, EdgePipeline
 from edge_agent.sensors.base import SensorSource
+from shared.errors import ConfigError
 from shared.se3 import Pose
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ def live_sources(config: AgentConfig) -> list[SensorSource]:
 
         sources.append(ZenohLioOdometry(config.lio))
     if not sources:
-        raise ValueError("no sources configured: set camera, imu or odometry, or --sim SCENE")
+        raise ConfigError("no sources configured: set camera, imu or odometry, or --sim SCENE")
     return sources
 
 

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+from shared.errors import InputError
 from shared.topics import ZENOH_PREFIX, topic_by_name, validate_robot_name
 
 log = logging.getLogger(__name__)
@@ -83,14 +84,14 @@ def load_stream_key(path: str | Path) -> bytes:
     try:
         data = path.read_bytes()
     except OSError as error:
-        raise ValueError(f"stream key {path} cannot be read: {error.strerror or error}") from None
+        raise InputError(f"stream key {path} cannot be read: {error.strerror or error}") from None
     text = data.strip()
     try:
         key = bytes.fromhex(text.decode("ascii")) if text else b""
     except (UnicodeDecodeError, ValueError):
         key = data  # not hex text: the raw bytes are the key
     if len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"stream key {path} holds {len(key)} bytes; it needs at least {MIN_KEY_BYTES} random bytes "
+        raise InputError(f"stream key {path} holds {len(key)} bytes; it needs at least {MIN_KEY_BYTES} random bytes "
                          "(e.g. the output of `python -c \"import secrets; print(secrets.token_hex(32))\"`)")
     if hasattr(os, "getuid") and path.stat().st_mode & 0o077:
         log.warning("stream key %s can be read by other users (mode %o): chmod 600 it", path, path.stat().st_mode & 0o777)

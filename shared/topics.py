@@ -13,6 +13,8 @@ import re
 from dataclasses import dataclass
 from typing import Literal
 
+from shared.errors import ConfigError
+
 Delivery = Literal["reliable", "droppable"]
 RELIABLE: Delivery = "reliable"
 DROPPABLE: Delivery = "droppable"
@@ -124,14 +126,16 @@ def topic_by_name(name: str) -> Topic:
 
 
 def validate_robot_name(robot: str) -> str:
-    """Check that `robot` is one Zenoh key-expression chunk and return it unchanged."""
+    """Check that `robot` is one Zenoh key-expression chunk and return it unchanged.
+
+    A robot name comes from the user (a flag or a config file): a bad one is a ConfigError."""
     if not isinstance(robot, str):
-        raise ValueError(f"robot name must be a string, got {robot!r}")
+        raise ConfigError(f"robot name must be a string, got {robot!r}")
     if not robot:
-        raise ValueError("robot name must not be empty")
+        raise ConfigError("robot name must not be empty")
     bad = sorted(set(_FORBIDDEN_IN_CHUNK.findall(robot)))
     if bad:
-        raise ValueError(f"robot name {robot!r} may not contain {bad} (it must be a single Zenoh key chunk: "
+        raise ConfigError(f"robot name {robot!r} may not contain {bad} (it must be a single Zenoh key chunk: "
                          "no '/', '*', '$', '?', '#' or whitespace)")
     return robot
 

@@ -11,6 +11,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Literal
 
+from shared.errors import ConfigError
+
 
 @dataclass
 class ZenohConfig:
@@ -48,5 +50,5 @@ def open_session(config: ZenohConfig):
         try:
             conf.insert_json5(key, value)
         except Exception as exc:  # zenoh raises its own ZError type
-            raise ValueError(f"invalid Zenoh setting {key} = {value}: {exc}") from exc
+            raise ConfigError(f"invalid Zenoh setting {key} = {value}: {exc}") from exc
     return zenoh.open(conf)

@@ -220,4 +220,4 @@ def test_convert_errors_name_the_problem(tmp_path):
     for field, value in (("frame_stride", 0), ("jpeg_quality", 101), ("depth_scale", -1.0), ("frame_rate_hz", 0.0),
                          ("capture_name", "a b"), ("intrinsics", (0.0, 1.0, 1.0, 1.0)), ("up", "sideways")):
         with pytest.raises(ValueError, match=field):
-            ConvertConfig(**{field: value}).validate()
+            ConvertConfig(**{field: value})

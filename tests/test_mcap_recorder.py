@@ -225,9 +225,9 @@ def test_empty_capture_has_valid_metadata(tmp_path):
 
 def test_the_hard_floor_is_checked_against_the_low_water_mark(tmp_path):
     with pytest.raises(ValueError, match="hard_floor_free_disk_bytes .* below min_free_disk_bytes"):
-        RecorderConfig(min_free_disk_bytes=100, resume_free_disk_bytes=200, hard_floor_free_disk_bytes=100).validate()
+        RecorderConfig(min_free_disk_bytes=100, resume_free_disk_bytes=200, hard_floor_free_disk_bytes=100)
     with pytest.raises(ValueError, match="hard_floor_free_disk_bytes must be an integer >= 0"):
-        RecorderConfig(hard_floor_free_disk_bytes=-1).validate()
+        RecorderConfig(hard_floor_free_disk_bytes=-1)
     # images never paused (min_free 0) with a floor: allowed, the file is still finished before the disk is full
-    RecorderConfig(min_free_disk_bytes=0, resume_free_disk_bytes=0, hard_floor_free_disk_bytes=10).validate()
-    RecorderConfig().validate()
+    RecorderConfig(min_free_disk_bytes=0, resume_free_disk_bytes=0, hard_floor_free_disk_bytes=10)
+    RecorderConfig()

@@ -167,7 +167,7 @@ def test_each_topic_has_its_own_publisher_with_its_delivery_class(backend, tmp_p
 
 def test_a_bad_priority_name_is_refused_with_the_choices():
     with pytest.raises(ValueError, match="image_priority must be one of"):
-        StreamConfig(image_priority="urgent").validate()  # type: ignore[arg-type]
+        StreamConfig(image_priority="urgent")  # type: ignore[arg-type]
 
 
 # backfill -----------------------------------------------------------------------------------

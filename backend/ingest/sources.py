@@ -25,6 +25,7 @@ from mcap.reader import make_reader
 
 from shared.capture.layout import MCAP_MAGIC, capture_files
 from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
+from shared.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -110,10 +111,10 @@ class McapSource(MessageSource):
                 raise FileNotFoundError(f"capture file {file} (listed in the capture's metadata.yaml) does not exist")
             with open(file, "rb") as stream:
                 if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-                    raise ValueError(f"{file} is not an MCAP file (wrong magic bytes); expected a capture directory "
+                    raise InputError(f"{file} is not an MCAP file (wrong magic bytes); expected a capture directory "
                                      "written by the edge agent or `rag3dsg convert`, or one of its .mcap files")
             if not has_summary(file):
-                raise ValueError(f"{file} has no MCAP summary (the recorder did not finish it); "
+                raise InputError(f"{file} has no MCAP summary (the recorder did not finish it); "
                                  f"run `edge-agent recover {file}` first")
             with open(file, "rb") as stream:
                 summary = make_reader(stream).get_summary()
@@ -139,7 +140,7 @@ class McapSource(MessageSource):
                         yield RawMessage(seq, channel.topic, message.log_time, message.data)
                         seq += 1
                 except McapError as error:
-                    raise ValueError(f"{file} could not be read as MCAP: {error}") from error
+                    raise InputError(f"{file} could not be read as MCAP: {error}") from error
 
 
 def header_stamp_ns(data: bytes, msgtype: str) -> int | None:

@@ -40,6 +40,7 @@ import numpy as np
 from backend.llm.cache import CachedAnswer, ResponseCache, request_key
 from backend.llm.prompt_files import RenderedPrompt
 from backend.types import ProviderUsage
+from shared.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -103,13 +104,13 @@ class ChatClientConfig:
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(f"ChatClientConfig.{name} is out of range: {getattr(self, name)!r}")
+                raise ConfigError(f"ChatClientConfig.{name} is out of range: {getattr(self, name)!r}")
         if not self.base_url.startswith(("http://", "https://")):
-            raise ValueError(f"ChatClientConfig.base_url must be an http(s) URL, got {self.base_url!r}")
+            raise ConfigError(f"ChatClientConfig.base_url must be an http(s) URL, got {self.base_url!r}")
         if not self.model:
-            raise ValueError("ChatClientConfig.model must name a model, got ''")
+            raise ConfigError("ChatClientConfig.model must name a model, got ''")
         if self.image_detail not in (None, "low", "high", "auto"):
-            raise ValueError(f"ChatClientConfig.image_detail must be None, low, high or auto, got {self.image_detail!r}")
+            raise ConfigError(f"ChatClientConfig.image_detail must be None, low, high or auto, got {self.image_detail!r}")
 
 
 @dataclass
@@ -261,7 +262,7 @@ class ChatClient:
         else:
             api_key = os.environ.get(env, "")
             if not api_key:
-                raise ValueError(
+                raise ConfigError(
                     f"no API key: the environment variable {env!r} is unset or empty "
                     f"(set it, or set api_key_env to None for a server that needs no key)"
                 )

@@ -21,6 +21,7 @@ from typing import Optional
 import serial
 
 from edge_agent.sensors.base import SampleCallback, SensorSource
+from shared.errors import ConfigError
 from edge_agent.sensors.ch110 import (
     MAX_PAYLOAD_SIZE, WIRE_G_MPS2, Ch110Parser, Ch110ParserStats, MsCounterUnwrapper, max_frame_rate_hz,
     packet_problem,
@@ -59,23 +60,20 @@ class Ch110Config:
     """Lock the port (flock) so no second process reads bytes meant for the agent."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         if not isinstance(self.port, str) or not self.port.strip():
-            raise ValueError(f"{owner}.port must be a device path, got {self.port!r}")
+            raise ConfigError(f"{owner}.port must be a device path, got {self.port!r}")
         if isinstance(self.baud, bool) or not isinstance(self.baud, int) or self.baud <= 0:
-            raise ValueError(f"{owner}.baud must be a positive integer, got {self.baud!r}")
+            raise ConfigError(f"{owner}.baud must be a positive integer, got {self.baud!r}")
         for name in ("read_timeout_s", "reconnect_interval_s", "stale_timeout_s", "expected_rate_hz",
                      "rate_window_s", "g_mps2"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{owner}.{name} must be a positive number, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be a positive number, got {value!r}")
         if not 0.0 < self.rate_warning_fraction <= 1.0:
-            raise ValueError(f"{owner}.rate_warning_fraction must be in (0, 1], got {self.rate_warning_fraction!r}")
+            raise ConfigError(f"{owner}.rate_warning_fraction must be in (0, 1], got {self.rate_warning_fraction!r}")
         if not 1 <= self.max_payload_size <= 0xFFFF:
-            raise ValueError(f"{owner}.max_payload_size must be in [1, 65535], got {self.max_payload_size!r}")
+            raise ConfigError(f"{owner}.max_payload_size must be in [1, 65535], got {self.max_payload_size!r}")
 
 
 class Ch110Imu(SensorSource):
@@ -86,7 +84,6 @@ class Ch110Imu(SensorSource):
     def __init__(self, config: Ch110Config | None = None) -> None:
         super().__init__()
         self.config = config or Ch110Config()
-        self.config.validate()
         self.parser = Ch110Parser(self.config.max_payload_size)
         self.unwrapper = MsCounterUnwrapper()
         self.disconnects = 0

@@ -37,6 +37,7 @@ from edge_agent.sensors.realsense_frames import (
 )
 from edge_agent.sensors.realsense_playback import RecordingReader
 from shared.camera import CameraIntrinsics
+from shared.errors import ConfigError
 
 __all__ = [
     "ProcessedFrameset",
@@ -106,11 +107,11 @@ class RealSenseConfig:
         for name in ("color_width", "color_height", "color_fps", "depth_width", "depth_height", "depth_fps",
                      "frame_queue_size", "wait_timeout_ms"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"RealSenseConfig.{name} must be positive, got {getattr(self, name)!r}")
+                raise ConfigError(f"RealSenseConfig.{name} must be positive, got {getattr(self, name)!r}")
         if self.color_format not in ("rgb8", "bgr8", "rgba8", "bgra8"):
-            raise ValueError(f"RealSenseConfig.color_format must be rgb8, bgr8, rgba8 or bgra8, got {self.color_format!r}")
+            raise ConfigError(f"RealSenseConfig.color_format must be rgb8, bgr8, rgba8 or bgra8, got {self.color_format!r}")
         if self.reconnect_after_s <= 0 or self.retry_interval_s <= 0:
-            raise ValueError(
+            raise ConfigError(
                 f"RealSenseConfig.reconnect_after_s and retry_interval_s must be positive, got "
                 f"{self.reconnect_after_s!r} and {self.retry_interval_s!r}")
 

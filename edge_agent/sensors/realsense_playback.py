@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 from edge_agent.sensors.realsense_frames import import_pyrealsense2
+from shared.errors import InputError
 
 
 class FramePairer:
@@ -101,7 +102,7 @@ class RecordingReader:
                 self.color_profile = profiles[0].as_video_stream_profile()
         if color_fps is None or not any(s.is_depth_sensor() for s in self._sensors):
             self.close()
-            raise ValueError(f"recording {path} lacks a depth or a colour stream")
+            raise InputError(f"recording {path} lacks a depth or a colour stream")
         self.depth_sensor = next(s for s in self._sensors if s.is_depth_sensor()).as_depth_sensor()
         self._pairer = FramePairer(CompositeMaker(), tolerance_ms=0.5 * 1000.0 / color_fps)
         self._done = False

@@ -34,6 +34,7 @@ from mcap.records import DataEnd, Message
 from mcap.stream_reader import StreamReader
 
 from shared.capture.recorder import RecorderListener
+from shared.errors import ConfigError
 from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, new_capture_id
 from shared.topics import Topic
 
@@ -60,14 +61,14 @@ class BackfillConfig:
     """Nice increment of the thread that answers backfill (Linux), so recording and live streaming
     get the CPU first; 0 leaves it at the agent's priority."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         for name, low in (("memory_tail_bytes", 0), ("max_query_messages", 1), ("max_query_bytes", 1),
                           ("max_pending_queries", 1), ("worker_niceness", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"BackfillConfig.{name} must be an integer >= {low}, got {value!r}")
+                raise ConfigError(f"BackfillConfig.{name} must be an integer >= {low}, got {value!r}")
         if not self.linger_s >= 0:
-            raise ValueError(f"BackfillConfig.linger_s must be >= 0 seconds, got {self.linger_s!r}")
+            raise ConfigError(f"BackfillConfig.linger_s must be >= 0 seconds, got {self.linger_s!r}")
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,6 @@ class BackfillStore(RecorderListener):
 
     def __init__(self, config: BackfillConfig | None = None, capture_id: Optional[int] = None) -> None:
         self.config = config or BackfillConfig()
-        self.config.validate()
         self.capture_id = new_capture_id() if capture_id is None else int(capture_id)
         """This capture's id, carried by every streamed and backfilled message and by its end."""
         self._lock = threading.Lock()

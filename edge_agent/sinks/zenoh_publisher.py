@@ -44,6 +44,7 @@ from typing import Literal, Optional
 from edge_agent.sinks.backfill import BackfillConfig, BackfillStore
 from edge_agent.sinks.backfill_server import BackfillServer, BackfillServerStats
 from shared.capture.recorder import McapRecorder, RecorderListener
+from shared.errors import ConfigError
 from shared.stream import CaptureEnd, StreamAttachment, end_of_capture_key, liveliness_key, load_stream_key
 from shared.topics import ALL_TOPICS, Topic, validate_robot_name, zenoh_key
 from shared.zenoh_session import ZenohConfig, open_session
@@ -80,21 +81,18 @@ class StreamConfig:
     tagged with it, and a backend holding the same key drops anything else. Empty: untagged, and
     any peer on the network can inject into the stream (the backend then only detects it)."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         for name in ("image_priority", "reliable_priority"):
             if getattr(self, name) not in PriorityName.__args__:  # type: ignore[attr-defined]
-                raise ValueError(f"StreamConfig.{name} must be one of {list(PriorityName.__args__)}, "  # type: ignore[attr-defined]
-                                 f"got {getattr(self, name)!r}")
+                raise ConfigError(f"StreamConfig.{name} must be one of {list(PriorityName.__args__)}, "  # type: ignore[attr-defined]
+                                  f"got {getattr(self, name)!r}")
         for name in ("max_queued_image_bytes", "max_queued_reliable_messages"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"StreamConfig.{name} must be an integer >= 0, got {value!r}")
+                raise ConfigError(f"StreamConfig.{name} must be an integer >= 0, got {value!r}")
         for name in ("drain_timeout_s", "connect_retry_s"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"StreamConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
-        self.backfill.validate()
-        if self.enabled and self.key_file:
-            load_stream_key(self.key_file)  # a missing or short key fails at start, not at the first message
+                raise ConfigError(f"StreamConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
 
 
 @dataclass
@@ -139,7 +137,6 @@ class EdgeStreamer(RecorderListener):
     def __init__(self, robot: str, config: StreamConfig | None = None) -> None:
         self.robot = validate_robot_name(robot)
         self.config = config or StreamConfig()
-        self.config.validate()
         self.store = BackfillStore(self.config.backfill)
         self._key = load_stream_key(self.config.key_file) if self.config.key_file else None
         if self._key is None:

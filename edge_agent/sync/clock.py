@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.errors import ConfigError
 from shared.timeutil import NS_PER_SECOND, seconds_to_ns
 
 _log = logging.getLogger(__name__)
@@ -67,27 +68,24 @@ class ClockAlignConfig:
     """How many of the latest anomaly messages are kept for the health report."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         for name in ("window_s", "drift_window_s", "step_threshold_s", "step_confirm_s", "max_latency_s",
                      "max_plausible_drift_ppm"):
             value = getattr(self, name)
             if not value > 0:
-                raise ValueError(f"{owner}.{name} must be positive, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be positive, got {value!r}")
         for name in ("latency_floor_s", "drift_min_span_s"):
             value = getattr(self, name)
             if not value >= 0:
-                raise ValueError(f"{owner}.{name} must be non-negative, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be non-negative, got {value!r}")
         if self.drift_window_s < 3 * self.window_s:
-            raise ValueError(f"{owner}.drift_window_s ({self.drift_window_s}) must hold at least three windows "
+            raise ConfigError(f"{owner}.drift_window_s ({self.drift_window_s}) must hold at least three windows "
                              f"of window_s ({self.window_s})")
         if self.max_latency_s < self.step_threshold_s:
-            raise ValueError(f"{owner}.max_latency_s ({self.max_latency_s}) must be at least step_threshold_s "
+            raise ConfigError(f"{owner}.max_latency_s ({self.max_latency_s}) must be at least step_threshold_s "
                              f"({self.step_threshold_s})")
         if self.max_messages < 1:
-            raise ValueError(f"{owner}.max_messages must be at least 1, got {self.max_messages!r}")
+            raise ConfigError(f"{owner}.max_messages must be at least 1, got {self.max_messages!r}")
 
 
 @dataclass
@@ -119,7 +117,6 @@ class ClockAligner:
 
     def __init__(self, config: ClockAlignConfig | None = None, name: str = "clock"):
         self.config = config or ClockAlignConfig()
-        self.config.validate()
         self.name = name
         c = self.config
         self._floor_ns = int(seconds_to_ns(float(c.latency_floor_s)))

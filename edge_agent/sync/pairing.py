@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edge_agent.sensors.base import ColorFrame, DepthFrame
+from shared.errors import ConfigError
 from shared.pairing import StampPairCounts, StampPairer
 from shared.timeutil import seconds_to_ns
 
@@ -25,14 +26,11 @@ class PairingConfig:
     """Unpaired frames kept per stream; beyond this the oldest is dropped (and counted)."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         if not self.max_pair_delta_s > 0:
-            raise ValueError(f"{owner}.max_pair_delta_s must be positive, got {self.max_pair_delta_s!r}")
+            raise ConfigError(f"{owner}.max_pair_delta_s must be positive, got {self.max_pair_delta_s!r}")
         if self.max_buffered < 1:
-            raise ValueError(f"{owner}.max_buffered must be at least 1, got {self.max_buffered!r}")
+            raise ConfigError(f"{owner}.max_buffered must be at least 1, got {self.max_buffered!r}")
 
 
 @dataclass
@@ -61,7 +59,6 @@ class ColorDepthPairer:
 
     def __init__(self, config: PairingConfig | None = None):
         self.config = config or PairingConfig()
-        self.config.validate()
         self._pairer: StampPairer[ColorFrame, DepthFrame] = StampPairer(
             int(seconds_to_ns(float(self.config.max_pair_delta_s))), self.config.max_buffered)
         self.stats: PairingStats = self._pairer.counts

@@ -30,6 +30,7 @@ import numpy as np
 
 from edge_agent.sensors.base import ImuSample, OdometrySample
 from edge_agent.sync.imu_propagation import ImuHistory, load_gtsam, propagate
+from shared.errors import ConfigError
 from shared.frames import Extrinsics, MountPose
 from shared.se3 import Pose, interpolate
 from shared.timeutil import NS_PER_SECOND, seconds_to_ns
@@ -77,24 +78,21 @@ class PoseConfig:
     """The robot's sensor mounts; T_body_camera = extrinsics.T_imu_camera()."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         for name in ("max_interpolation_gap_s", "max_wait_s", "history_s", "max_imu_gap_s", "gravity_mps2",
                      "rest_duration_s", "rest_speed_mps", "rest_rate_radps"):
             value = getattr(self, name)
             if not value > 0:
-                raise ValueError(f"{owner}.{name} must be positive, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be positive, got {value!r}")
         if not self.max_propagation_s >= 0:
-            raise ValueError(f"{owner}.max_propagation_s must be non-negative, got {self.max_propagation_s!r}")
+            raise ConfigError(f"{owner}.max_propagation_s must be non-negative, got {self.max_propagation_s!r}")
         if self.history_s < self.max_wait_s + max(self.max_propagation_s, self.max_interpolation_gap_s):
-            raise ValueError(f"{owner}.history_s ({self.history_s}) must cover max_wait_s plus the longer of "
+            raise ConfigError(f"{owner}.history_s ({self.history_s}) must cover max_wait_s plus the longer of "
                              "max_propagation_s and max_interpolation_gap_s")
         if self.max_pending < 1:
-            raise ValueError(f"{owner}.max_pending must be at least 1, got {self.max_pending!r}")
+            raise ConfigError(f"{owner}.max_pending must be at least 1, got {self.max_pending!r}")
         if self.velocity_source not in VELOCITY_SOURCES:
-            raise ValueError(f"{owner}.velocity_source must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
+            raise ConfigError(f"{owner}.velocity_source must be one of {VELOCITY_SOURCES}, got {self.velocity_source!r}")
 
 
 @dataclass
@@ -150,7 +148,6 @@ class CameraPoser:
 
     def __init__(self, config: PoseConfig | None = None, T_map_odom: Pose | None = None):
         self.config = config or PoseConfig()
-        self.config.validate()
         c = self.config
         self.T_map_odom = T_map_odom if T_map_odom is not None else c.map_to_odom.pose()
         """map -> odom; the argument overrides config.map_to_odom (the simulation knows it exactly)."""

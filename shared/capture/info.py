@@ -20,6 +20,7 @@ from shared.capture.disk_watch import ImagePause, pauses_from_custom_data
 from shared.capture.layout import capture_files
 from shared.capture.metadata import read_custom_data
 from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
+from shared.errors import InputError
 from shared.timeutil import NS_PER_SECOND, format_stamp
 from shared.topics import CAMERA_POSE, CAMERA_POSE_STATUS, COLOR_IMAGE
 
@@ -139,7 +140,7 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
     bad_chunks: list[BadChunk] = []
     for file in files:
         if not has_summary(file):
-            raise ValueError(f"{file} has no MCAP summary (the recorder did not finish it); "
+            raise InputError(f"{file} has no MCAP summary (the recorder did not finish it); "
                              f"run `edge-agent recover {file}` first")
         with open(file, "rb") as stream:
             for schema, channel, message in iter_checked_messages(stream, file, bad_chunks.append):

@@ -83,7 +83,6 @@ class McapRecorder:
 
     def __init__(self, config: RecorderConfig | None = None) -> None:
         self.config = config or RecorderConfig()
-        self.config.validate()
         name = self.config.capture_name or f"capture_{format_stamp(wall_clock_ns())[:19].replace('-', '').replace(':', '')}"
         self.name = name
         self.capture_dir = Path(self.config.output_dir) / name

@@ -12,6 +12,7 @@ from mcap.writer import CompressionType
 
 from shared.capture.disk_watch import ImagePause
 from shared.capture.layout import CAPTURE_NAME, CAPTURE_NAME_RULE
+from shared.errors import ConfigError
 from shared.topics import Topic
 
 Compression = Literal["none", "lz4", "zstd"]
@@ -58,25 +59,25 @@ class RecorderConfig:
     disk_check_interval_s: float = 1.0
     """How often free disk space is measured (seconds)."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if self.compression not in COMPRESSION:
-            raise ValueError(f"RecorderConfig.compression must be one of {sorted(COMPRESSION)}, got {self.compression!r}")
+            raise ConfigError(f"RecorderConfig.compression must be one of {sorted(COMPRESSION)}, got {self.compression!r}")
         if self.capture_name and not CAPTURE_NAME.match(self.capture_name):
-            raise ValueError(f"RecorderConfig.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
+            raise ConfigError(f"RecorderConfig.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
         for name in ("chunk_size_bytes", "split_size_bytes", "min_free_disk_bytes", "resume_free_disk_bytes",
                      "hard_floor_free_disk_bytes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"RecorderConfig.{name} must be an integer >= 0, got {value!r}")
+                raise ConfigError(f"RecorderConfig.{name} must be an integer >= 0, got {value!r}")
         for name in ("split_duration_s", "fsync_interval_s", "disk_check_interval_s"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"RecorderConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
+                raise ConfigError(f"RecorderConfig.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
         if self.resume_free_disk_bytes < self.min_free_disk_bytes:
-            raise ValueError(f"RecorderConfig.resume_free_disk_bytes ({self.resume_free_disk_bytes}) must be >= "
-                             f"min_free_disk_bytes ({self.min_free_disk_bytes})")
+            raise ConfigError(f"RecorderConfig.resume_free_disk_bytes ({self.resume_free_disk_bytes}) must be >= "
+                              f"min_free_disk_bytes ({self.min_free_disk_bytes})")
         if self.min_free_disk_bytes and self.hard_floor_free_disk_bytes >= self.min_free_disk_bytes:
-            raise ValueError(f"RecorderConfig.hard_floor_free_disk_bytes ({self.hard_floor_free_disk_bytes}) must be "
-                             f"below min_free_disk_bytes ({self.min_free_disk_bytes}): images pause before recording stops")
+            raise ConfigError(f"RecorderConfig.hard_floor_free_disk_bytes ({self.hard_floor_free_disk_bytes}) must be "
+                              f"below min_free_disk_bytes ({self.min_free_disk_bytes}): images pause before recording stops")
 
 
 @dataclass

@@ -40,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 from shared.capture.layout import METADATA_FILE, RECOVERED_SUFFIX, capture_order, is_capture_member, recovered_name
 from shared.capture.metadata import FileRecord, TopicRecord, read_custom_data, write_capture_metadata
 from shared.capture.reader import has_summary, is_intact
+from shared.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
@@ -107,11 +108,11 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
     """
     path = Path(path)
     if output is not None and out_dir is not None:
-        raise ValueError("give an output file or an output folder (out_dir), not both")
+        raise ConfigError("give an output file or an output folder (--out DIR), not both")
     out = None if out_dir is None else Path(out_dir)
     if path.is_dir():
         if output is not None:
-            raise ValueError("output= applies to a single file; give a capture directory an out_dir instead")
+            raise ConfigError("--output applies to a single file; give a capture directory --out DIR instead")
         sources = sorted((p for p in path.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX)), key=capture_order)
         if not sources:
             raise FileNotFoundError(f"{path} holds no .mcap files")
@@ -123,7 +124,7 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
     if not path.is_file():
         raise FileNotFoundError(f"no such MCAP file or capture directory: {path}")
     if path.name.endswith(RECOVERED_SUFFIX):
-        raise ValueError(f"{path} is itself a recovered file; recover the original instead")
+        raise InputError(f"{path} is itself a recovered file; recover the original instead")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         output = out / recovered_name(path)
@@ -287,7 +288,7 @@ def _recover_capture_into(capture: Path, sources: list[Path], out_dir: Path) -> 
     """out_dir/<capture name>: a complete copy of `capture` with its damaged files recovered (module docstring)."""
     target = out_dir / capture.name
     if target.resolve() == capture.resolve():
-        raise ValueError(f"--out {out_dir} would write the recovered capture over {capture}; choose another folder")
+        raise ConfigError(f"--out {out_dir} would write the recovered capture over {capture}; choose another folder")
     if target.exists() and any(target.iterdir()):
         raise FileExistsError(f"{target} already exists and is not empty; choose another --out folder")
     target.mkdir(parents=True, exist_ok=True)
@@ -346,7 +347,7 @@ def _recover_or_keep(source: Path, output: Path | None) -> FileRecovery:
         return _describe_complete(source)
     target = output or source.with_name(recovered_name(source))
     if target.resolve() == source.resolve():
-        raise ValueError(f"recovery output {target} would overwrite its source")
+        raise ConfigError(f"recovery output {target} would overwrite its source")
     return recover_file(source, target)
 
 

@@ -10,6 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from backend.ingest.converters import replica, scannet, seven_scenes, tum
 from backend.ingest.converters.writer import (
@@ -19,6 +22,7 @@ from backend.ingest.converters.writer import (
     DatasetIndex,
     write_capture,
 )
+from shared.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -46,12 +50,29 @@ FORMATS: dict[str, DatasetFormat] = {
 """The registry: format name -> its reader."""
 
 
+@dataclass(kw_only=True)
+class ConvertCommandConfig(ConvertConfig):
+    """`rag3dsg convert FORMAT SRC --out CAPTURE_DIR`: which dataset, where the capture goes, and how
+    (every ConvertConfig field is a flag, e.g. --max-frames, --no-register-depth, --up=-y)."""
+
+    format: tyro.conf.Positional[Annotated[str, tyro.conf.arg(metavar="FORMAT")]]
+    """The dataset's layout: 7scenes, tum, replica or scannet."""
+    src: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="SRC")]]
+    """The dataset's folder."""
+    out: Path
+    """The capture directory to create (it must not exist, or be empty)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.format not in FORMATS:
+            raise ConfigError(f"unknown dataset format {self.format!r}; known formats: {', '.join(sorted(FORMATS))}")
+
+
 def convert(format: str, src: Path, out: Path, config: ConvertConfig | None = None) -> ConvertSummary:
     """Convert the dataset at `src` (layout `format`, a FORMATS key) into a capture directory `out`."""
     config = config or ConvertConfig()
-    config.validate()
     if format not in FORMATS:
-        raise ValueError(f"unknown dataset format {format!r}; known formats: {', '.join(sorted(FORMATS))}")
+        raise ConfigError(f"unknown dataset format {format!r}; known formats: {', '.join(sorted(FORMATS))}")
     src = Path(src)
     if not src.exists():
         raise FileNotFoundError(f"dataset folder {src} does not exist")
@@ -59,4 +80,5 @@ def convert(format: str, src: Path, out: Path, config: ConvertConfig | None = No
     return write_capture(index, src, Path(out), config)
 
 
-__all__ = ["FORMATS", "ConvertConfig", "ConvertSummary", "DatasetFormat", "DatasetFrame", "DatasetIndex", "convert"]
+__all__ = ["FORMATS", "ConvertCommandConfig", "ConvertConfig", "ConvertSummary", "DatasetFormat", "DatasetFrame",
+           "DatasetIndex", "convert"]

@@ -43,6 +43,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.geometry import largest_level_plane
+from shared.errors import ConfigError, InputError
 from shared.se3 import Pose
 
 UP_CHOICES = ("auto", "trajectory", "keep", "+x", "-x", "+y", "-y", "+z", "-z")
@@ -116,7 +117,7 @@ def estimate_up(rotations: Sequence[Rotation]) -> tuple[np.ndarray, str]:
         along = eigenvectors[:, 2]
         up, method = mean_up - (mean_up @ along) * along, "trajectory, no turn"
         if np.linalg.norm(up) < 1e-9:
-            raise ValueError("cannot tell up from the camera trajectory (image-up lies along the cameras' x axes); "
+            raise InputError("cannot tell up from the camera trajectory (image-up lies along the cameras' x axes); "
                              "pass an axis with --up")
     up = up / np.linalg.norm(up)
     return (up if up @ mean_up >= 0 else -up), method
@@ -139,7 +140,7 @@ def align_up(choice: str, rotations: Sequence[Rotation],
     """The alignment `ConvertConfig.up = choice` asks for, given the dataset's camera orientations.
     `sample_points` gives world-frame depth points for "auto"'s plane refinement (None: no refinement)."""
     if choice not in UP_CHOICES:
-        raise ValueError(f"up must be one of {', '.join(UP_CHOICES)}, got {choice!r}")
+        raise ConfigError(f"up must be one of {', '.join(UP_CHOICES)}, got {choice!r}")
     if choice == "keep":
         return UpAlignment(np.array([0.0, 0.0, 1.0]), Pose.identity(), "keep")
     if choice in ("auto", "trajectory"):

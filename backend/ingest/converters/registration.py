@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.camera import CameraIntrinsics
+from shared.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ class DepthToColor:
         camera, on its pixel grid (nearest depth per pixel; pixels nothing lands on are 0)."""
         depth_mm = np.asarray(depth_mm)
         if depth_mm.shape != (self.depth.height, self.depth.width):
-            raise ValueError(f"depth image is {depth_mm.shape[1]}x{depth_mm.shape[0]}, the depth camera's is "
+            raise InputError(f"depth image is {depth_mm.shape[1]}x{depth_mm.shape[0]}, the depth camera's is "
                              f"{self.depth.width}x{self.depth.height}")
         vs, us = np.nonzero(depth_mm > 0)
         z_mm = depth_mm[vs, us].astype(np.int64)

@@ -27,6 +27,7 @@ from backend.ingest.converters.writer import (
     pose_from_matrix,
     require_dir,
 )
+from shared.errors import InputError
 
 NAME = "replica"
 DEPTH_SCALE = 6553.5
@@ -39,7 +40,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     results = require_dir(src / "results", "Replica (NICE-SLAM layout) results folder")
     numbered = sorted((int(m.group(1)), p) for p in results.iterdir() if (m := _COLOR.match(p.name)))
     if not numbered:
-        raise ValueError(f"{results} holds no frameNNNNNN.jpg files: not a Replica sequence in the NICE-SLAM layout")
+        raise InputError(f"{results} holds no frameNNNNNN.jpg files: not a Replica sequence in the NICE-SLAM layout")
     traj = src / "traj.txt"
     if not traj.is_file():
         raise FileNotFoundError(f"{traj} is missing: the Replica (NICE-SLAM layout) poses are needed")
@@ -55,7 +56,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
             skipped["missing_pose"] = skipped.get("missing_pose", 0) + 1
             continue
         if len(rows[number]) != 16:
-            raise ValueError(f"{traj}:{number + 1}: expected 16 numbers (a row-major 4x4), got {len(rows[number])}")
+            raise InputError(f"{traj}:{number + 1}: expected 16 numbers (a row-major 4x4), got {len(rows[number])}")
         pose = pose_from_matrix(np.array(rows[number], dtype=float).reshape(4, 4), f"{traj}:{number + 1}")
         if pose is None:
             skipped["invalid_pose"] = skipped.get("invalid_pose", 0) + 1

@@ -32,6 +32,7 @@ from backend.ingest.converters.writer import (
     read_matrix,
     require_dir,
 )
+from shared.errors import InputError
 
 NAME = "scannet"
 DEPTH_SCALE = 1000.0
@@ -54,7 +55,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
         require_dir(src / sub, f"ScanNet SensReader export ({sub}/)")
     numbered = sorted((int(p.stem), p) for p in (src / "color").glob("*.jpg") if p.stem.isdigit())
     if not numbered:
-        raise ValueError(f"{src / 'color'} holds no N.jpg files: not a ScanNet SensReader export")
+        raise InputError(f"{src / 'color'} holds no N.jpg files: not a ScanNet SensReader export")
     frames: list[DatasetFrame] = []
     skipped: dict[str, int] = {}
     for number, color in numbered:
@@ -71,7 +72,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     color_size = image_size(numbered[0][1])
     first_depth = next((src / "depth" / f"{n}.png" for n, _ in numbered if (src / "depth" / f"{n}.png").is_file()), None)
     if first_depth is None:
-        raise ValueError(f"{src / 'depth'} holds no depth image of any colour frame")
+        raise InputError(f"{src / 'depth'} holds no depth image of any colour frame")
     depth_size = image_size(first_depth)
     intrinsic_dir = src / "intrinsic"
     notes = [f"frame N stamped N / {config.frame_rate_hz:g} s"]

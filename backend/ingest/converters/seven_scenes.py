@@ -29,6 +29,7 @@ from backend.ingest.converters.writer import (
     read_matrix,
     require_dir,
 )
+from shared.errors import InputError
 
 NAME = "7scenes"
 DEPTH_SCALE = 1000.0
@@ -41,7 +42,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     require_dir(src, "7scenes dataset")
     numbered = sorted((int(m.group(1)), p) for p in src.iterdir() if (m := _COLOR.match(p.name)))
     if not numbered:
-        raise ValueError(f"{src} holds no frame-NNNNNN.color.jpg files: not a 7-Scenes (tsdf-fusion layout) folder")
+        raise InputError(f"{src} holds no frame-NNNNNN.color.jpg files: not a 7-Scenes (tsdf-fusion layout) folder")
     intrinsics_file = src / "camera-intrinsics.txt"
     if not intrinsics_file.is_file() and config.intrinsics is None:
         raise FileNotFoundError(f"{intrinsics_file} is missing (or pass ConvertConfig.intrinsics = (fx, fy, cx, cy))")

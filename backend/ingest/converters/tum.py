@@ -34,6 +34,7 @@ from backend.ingest.converters.writer import (
     require_dir,
 )
 from shared.camera import CameraIntrinsics
+from shared.errors import InputError
 from shared.se3 import Pose
 
 NAME = "tum"
@@ -52,9 +53,9 @@ def stamp_from_text(text: str, where: str) -> int:
     try:
         value = Decimal(text)
     except InvalidOperation:
-        raise ValueError(f"{where}: {text!r} is not a timestamp in seconds") from None
+        raise InputError(f"{where}: {text!r} is not a timestamp in seconds") from None
     if not value.is_finite() or value < 0:
-        raise ValueError(f"{where}: timestamp {text!r} must be a non-negative number of seconds")
+        raise InputError(f"{where}: timestamp {text!r} must be a non-negative number of seconds")
     return int((value * 1_000_000_000).to_integral_value())
 
 
@@ -68,7 +69,7 @@ def read_list(path: Path, columns: int) -> list[tuple[int, list[str]]]:
         if not fields or fields[0].startswith("#"):
             continue
         if len(fields) != columns:
-            raise ValueError(f"{path}:{number}: expected {columns} columns, got {len(fields)}: {line!r}")
+            raise InputError(f"{path}:{number}: expected {columns} columns, got {len(fields)}: {line!r}")
         rows.append((stamp_from_text(fields[0], f"{path}:{number}"), fields[1:]))
     rows.sort(key=lambda row: row[0])
     return rows
@@ -123,7 +124,7 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     depth = read_list(src / "depth.txt", 2)
     truth = read_list(src / "groundtruth.txt", 8)
     if not rgb:
-        raise ValueError(f"{src / 'rgb.txt'} lists no images")
+        raise InputError(f"{src / 'rgb.txt'} lists no images")
     bound = round(config.max_association_s * 1e9)
     rgb_ns = np.array([r[0] for r in rgb], dtype=np.int64)
     depth_ns = np.array([d[0] for d in depth], dtype=np.int64)
@@ -152,8 +153,8 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     calibration = sequence_calibration(src)
     if config.intrinsics is None:
         if calibration is None:
-            raise ValueError(f"{src}: the folder name names no TUM sequence family (freiburg1/2/3), so its "
-                             "intrinsics are unknown; pass ConvertConfig.intrinsics = (fx, fy, cx, cy)")
+            raise InputError(f"{src}: the folder name names no TUM sequence family (freiburg1/2/3), so its "
+                             "intrinsics are unknown; pass --intrinsics FX FY CX CY (ConvertConfig.intrinsics)")
         family, (fx, fy, cx, cy), distortion = calibration
         k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         notes.append(f"intrinsics of TUM's {family} colour calibration")

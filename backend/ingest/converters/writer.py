@@ -32,6 +32,7 @@ from shared import frames as frame_names
 from shared import messages, topics
 from backend.ingest.converters.registration import DepthToColor
 from shared.camera import CameraIntrinsics
+from shared.errors import ConfigError, InputError
 from shared.se3 import Pose
 
 log = logging.getLogger(__name__)
@@ -71,34 +72,34 @@ class ConvertConfig:
     trajectory, refined by the largest level plane in the depth), "trajectory" (the trajectory alone),
     "keep" (the dataset's frame as it is) or the axis that points up ("+x" ... "-z"); see gravity.py."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         owner = type(self).__name__
         for name in ("frame_stride", "max_frames", "skip_frames", "jpeg_quality"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be an integer, got {value!r}")
         if self.frame_stride < 1:
-            raise ValueError(f"{owner}.frame_stride must be >= 1, got {self.frame_stride!r}")
+            raise ConfigError(f"{owner}.frame_stride must be >= 1, got {self.frame_stride!r}")
         if self.max_frames < 0:
-            raise ValueError(f"{owner}.max_frames must be >= 0 (0 = all), got {self.max_frames!r}")
+            raise ConfigError(f"{owner}.max_frames must be >= 0 (0 = all), got {self.max_frames!r}")
         if self.skip_frames < 0:
-            raise ValueError(f"{owner}.skip_frames must be >= 0, got {self.skip_frames!r}")
+            raise ConfigError(f"{owner}.skip_frames must be >= 0, got {self.skip_frames!r}")
         if not 1 <= self.jpeg_quality <= 100:
-            raise ValueError(f"{owner}.jpeg_quality must be in 1..100, got {self.jpeg_quality!r}")
+            raise ConfigError(f"{owner}.jpeg_quality must be in 1..100, got {self.jpeg_quality!r}")
         if self.capture_name and not CAPTURE_NAME.match(self.capture_name):
-            raise ValueError(f"{owner}.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
+            raise ConfigError(f"{owner}.capture_name {CAPTURE_NAME_RULE}, got {self.capture_name!r}")
         if not self.depth_scale >= 0:
-            raise ValueError(f"{owner}.depth_scale must be >= 0 units per metre (0 = the format's), got {self.depth_scale!r}")
+            raise ConfigError(f"{owner}.depth_scale must be >= 0 units per metre (0 = the format's), got {self.depth_scale!r}")
         if not self.frame_rate_hz > 0:
-            raise ValueError(f"{owner}.frame_rate_hz must be > 0, got {self.frame_rate_hz!r}")
+            raise ConfigError(f"{owner}.frame_rate_hz must be > 0, got {self.frame_rate_hz!r}")
         if self.up not in UP_CHOICES:
-            raise ValueError(f"{owner}.up must be one of {', '.join(UP_CHOICES)}, got {self.up!r}")
+            raise ConfigError(f"{owner}.up must be one of {', '.join(UP_CHOICES)}, got {self.up!r}")
         if not self.max_association_s > 0:
-            raise ValueError(f"{owner}.max_association_s must be > 0 seconds, got {self.max_association_s!r}")
+            raise ConfigError(f"{owner}.max_association_s must be > 0 seconds, got {self.max_association_s!r}")
         if self.intrinsics is not None:
             values = np.asarray(self.intrinsics, dtype=float)
             if values.shape != (4,) or not np.isfinite(values).all() or values[0] <= 0 or values[1] <= 0:
-                raise ValueError(f"{owner}.intrinsics must be (fx, fy, cx, cy) with fx, fy > 0, got {self.intrinsics!r}")
+                raise ConfigError(f"{owner}.intrinsics must be (fx, fy, cx, cy) with fx, fy > 0, got {self.intrinsics!r}")
 
     def stamp_of_index(self, frame_number: int) -> int:
         """Stamp of frame `frame_number` of a dataset without timestamps, ns."""
@@ -175,9 +176,9 @@ def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     try:
         values = np.loadtxt(path, dtype=float, ndmin=2)
     except (OSError, ValueError) as error:
-        raise ValueError(f"could not read a {shape[0]}x{shape[1]} matrix from {path}: {error}") from error
+        raise InputError(f"could not read a {shape[0]}x{shape[1]} matrix from {path}: {error}") from error
     if values.shape != shape:
-        raise ValueError(f"{path} holds a {values.shape[0]}x{values.shape[1]} matrix, expected {shape[0]}x{shape[1]}")
+        raise InputError(f"{path} holds a {values.shape[0]}x{values.shape[1]} matrix, expected {shape[0]}x{shape[1]}")
     return values
 
 
@@ -188,7 +189,7 @@ def pose_from_matrix(matrix: np.ndarray, where: str) -> Pose | None:
         return None
     rotation = matrix[:3, :3]
     if abs(np.linalg.det(rotation) - 1.0) > 1e-3 or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-3):
-        raise ValueError(f"{where}: the rotation part of the pose is not a rotation (det {np.linalg.det(rotation):.6f})")
+        raise InputError(f"{where}: the rotation part of the pose is not a rotation (det {np.linalg.det(rotation):.6f})")
     return Pose.from_matrix(matrix)
 
 
@@ -204,7 +205,7 @@ def camera_matrix(config: ConvertConfig, dataset_k: np.ndarray | None) -> np.nda
         fx, fy, cx, cy = (float(v) for v in config.intrinsics)
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     if dataset_k is None:
-        raise ValueError("the dataset has no intrinsics: pass ConvertConfig.intrinsics = (fx, fy, cx, cy)")
+        raise InputError("the dataset has no intrinsics: pass --intrinsics FX FY CX CY (ConvertConfig.intrinsics)")
     return np.asarray(dataset_k, dtype=float)
 
 
@@ -212,7 +213,7 @@ def image_size(path: Path) -> tuple[int, int]:
     """(width, height) of an image file."""
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise ValueError(f"could not read the image {path}")
+        raise InputError(f"could not read the image {path}")
     return int(image.shape[1]), int(image.shape[0])
 
 
@@ -225,9 +226,9 @@ def require_dir(path: Path, what: str) -> Path:
 def depth_to_mm(raw: np.ndarray, scale: float, invalid: int | None, where: Path) -> np.ndarray:
     """A dataset depth PNG (units per metre = scale) as uint16 millimetres, 0 = no depth."""
     if raw is None:
-        raise ValueError(f"could not read the depth image {where}")
+        raise InputError(f"could not read the depth image {where}")
     if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise ValueError(f"depth image {where} must be a single-channel 16-bit PNG, got {raw.dtype} of shape {raw.shape}")
+        raise InputError(f"depth image {where} must be a single-channel 16-bit PNG, got {raw.dtype} of shape {raw.shape}")
     valid = raw != invalid if invalid is not None else np.ones(raw.shape, dtype=bool)
     if scale == MM_PER_METRE:
         mm = raw.copy()
@@ -245,13 +246,13 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
         raise FileExistsError(f"{out} already exists and is not an empty directory; choose another --out")
     name = config.capture_name or out.name
     if not CAPTURE_NAME.match(name):
-        raise ValueError(f"capture name {name!r} (from --out {out}) {CAPTURE_NAME_RULE}; "
-                         "set ConvertConfig.capture_name")
+        raise ConfigError(f"capture name {name!r} (from --out {out}) {CAPTURE_NAME_RULE}; "
+                          "set --capture-name (ConvertConfig.capture_name)")
     if not index.frames:
-        raise ValueError(f"{source}: no usable {index.format} frames (skipped: {index.skipped or 'none'})")
+        raise InputError(f"{source}: no usable {index.format} frames (skipped: {index.skipped or 'none'})")
     chosen = index.frames[config.skip_frames :: config.frame_stride]
     if not chosen:
-        raise ValueError(f"{source}: skip_frames {config.skip_frames} leaves none of its {len(index.frames)} usable frames")
+        raise ConfigError(f"{source}: skip_frames {config.skip_frames} leaves none of its {len(index.frames)} usable frames")
     if config.max_frames:
         chosen = chosen[: config.max_frames]
     skipped = dict(index.skipped)
@@ -357,7 +358,7 @@ def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetInde
     size = (intrinsics.width, intrinsics.height)
     depth_mm = frame_depth_mm(frame, index)
     if (depth_mm.shape[1], depth_mm.shape[0]) != size:
-        raise ValueError(f"depth image {frame.depth_path} is {depth_mm.shape[1]}x{depth_mm.shape[0]}, "
+        raise InputError(f"depth image {frame.depth_path} is {depth_mm.shape[1]}x{depth_mm.shape[0]}, "
                          f"expected {size[0]}x{size[1]} (the intrinsics' image size)")
     jpeg = _color_jpeg(frame.color_path, size, index.resize_color_to is not None, config.jpeg_quality)
     stamp = frame.stamp_ns
@@ -380,10 +381,10 @@ def _color_jpeg(path: Path, size: tuple[int, int], resize: bool, quality: int) -
     is_jpeg = data[:3] == b"\xff\xd8\xff"
     bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise ValueError(f"could not decode the colour image {path}")
+        raise InputError(f"could not decode the colour image {path}")
     if (bgr.shape[1], bgr.shape[0]) != size:
         if not resize:
-            raise ValueError(f"colour image {path} is {bgr.shape[1]}x{bgr.shape[0]}, expected {size[0]}x{size[1]}")
+            raise InputError(f"colour image {path} is {bgr.shape[1]}x{bgr.shape[0]}, expected {size[0]}x{size[1]}")
         bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
     elif is_jpeg:
         return data  # the dataset's own JPEG, no second compression loss

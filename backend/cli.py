@@ -1,18 +1,36 @@
 """`rag3dsg`: the backend's command line.
 
-Each command takes a typed config: every field is a flag (`--help` shows its docstring), and
-`--config FILE.yaml` loads a saved config first so flags override it. The resolved config is
-saved beside every run's outputs.
+Each command takes a typed config through shared/config.py `parse_cli`: every field is a flag
+(`--help` shows its docstring), a field marked `tyro.conf.Positional` is a positional argument
+(`rag3dsg build CAPTURE`), and `--config FILE.yaml` loads a saved config first so the arguments
+override it. The resolved config is saved beside every run's outputs.
+
+Where a config class belongs to a stage (MapConfig, BuildConfig, EvalConfig), the command
+declares a subclass here that only marks its positional field, and hands the stage an
+instance of the stage's own class again (`_as`), so saved configs name the stage's class.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Annotated, Callable, Sequence, TypeVar
+
+from tyro.conf import Positional, arg
 
 from shared.cli import dispatch
 from shared.config import parse_cli
+
+T = TypeVar("T")
+
+CapturePath = Positional[Annotated[Path, arg(metavar="CAPTURE")]]
+"""A capture directory (or .mcap file) given as the first positional argument."""
+
+
+def _as(cls: type[T], config: object) -> T:
+    """`config` (an instance of a subclass of `cls`) as a plain `cls`, with the same field values."""
+    return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls) if f.init})
 
 
 def _progress_bar(description: str):
@@ -54,36 +72,13 @@ def demo_command(args: Sequence[str]) -> int:
 
 
 def convert_command(args: Sequence[str]) -> int:
-    import argparse
+    from backend.ingest.converters import ConvertCommandConfig, convert
 
-    from backend.ingest.converters import FORMATS, ConvertConfig, convert
-    from backend.ingest.converters.gravity import UP_CHOICES
-
-    parser = argparse.ArgumentParser(
-        prog="rag3dsg convert",
-        description="Convert a public RGB-D dataset into an edge-agent capture (rosbag2 directory of MCAP files).",
-    )
-    parser.add_argument("format", choices=sorted(FORMATS), help="dataset layout")
-    parser.add_argument("src", type=Path, help="the dataset's folder")
-    parser.add_argument("--out", type=Path, required=True, help="capture directory to create")
-    parser.add_argument("--frame-stride", type=int, default=1, help="keep every n-th frame (default 1)")
-    parser.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
-    parser.add_argument("--no-register-depth", action="store_true",
-                        help="7scenes: write the depth as the files hold it instead of reprojecting it into the colour camera")
-    parser.add_argument("--skip-frames", type=int, default=0,
-                        help="leave out this many frames at the start, e.g. to hold part of a sequence out (default 0)")
-    parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), default=None,
-                        help="override the dataset's intrinsics (TUM sequences without freiburg1/2/3 in their name)")
-    parser.add_argument("--up", choices=UP_CHOICES, default="auto",
-                        help="which way is up in the dataset's frame, written as the map's +z: auto (estimated from the "
-                             "camera trajectory and the largest level plane, default), trajectory (the trajectory alone), keep (the "
-                             "dataset's frame unchanged) or the axis pointing up (write a negative one as --up=-y)")
-    options = parser.parse_args(list(args))
-    config = ConvertConfig(frame_stride=options.frame_stride, max_frames=options.max_frames, skip_frames=options.skip_frames,
-                           register_depth=not options.no_register_depth,
-                           intrinsics=tuple(options.intrinsics) if options.intrinsics else None, up=options.up)
-    summary = convert(options.format, options.src, options.out, config)
-    print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {options.format} {summary.source}")
+    config = parse_cli(ConvertCommandConfig, list(args), prog="rag3dsg convert",
+                       description="Convert a public RGB-D dataset (7scenes, tum, replica, scannet) into an edge-agent "
+                                   "capture (rosbag2 directory of MCAP files).")
+    summary = convert(config.format, config.src, config.out, config)
+    print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {config.format} {summary.source}")
     for note in summary.notes:
         print(f"  note: {note}")
     return 0
@@ -92,17 +87,19 @@ def convert_command(args: Sequence[str]) -> int:
 def map_command(args: Sequence[str]) -> int:
     from backend.pipeline import MapConfig, build_map
 
-    args = list(args)
-    if args and not args[0].startswith("-"):  # `rag3dsg map CAPTURE ...`
-        args = ["--capture", args[0], *args[1:]]
-    config = parse_cli(MapConfig, args, prog="rag3dsg map", description="Fuse a capture's frames into 3D objects.")
+    @dataclasses.dataclass
+    class MapCommand(MapConfig):
+        capture: CapturePath = MapConfig.capture
+
+    config = _as(MapConfig, parse_cli(MapCommand, list(args), prog="rag3dsg map",
+                                      description="Fuse a capture's frames into 3D objects."))
     result = build_map(config, progress=_progress_bar("mapping"))
     stages = ", ".join(f"{name} {sec:.1f} s" for name, sec in result.seconds_per_stage.items())
     print(f"wrote {result.out}: {len(result.objects)} objects from {result.frames} frames ({stages})")
-    if result.world is not None and result.seen_pixels:
+    if result.simulation is not None and result.simulation.seen_pixels:
         from backend.eval.mapping_metrics import evaluate_mapping
 
-        print(f"against the synthetic ground truth: {evaluate_mapping(result.objects, result.world, result.seen_pixels).summary()}")
+        print(f"against the synthetic ground truth: {evaluate_mapping(result.objects, result.simulation).summary()}")
     return 0
 
 
@@ -121,11 +118,13 @@ def _stage_bars():
 def build_command(args: Sequence[str]) -> int:
     from backend.pipeline import BuildConfig, build_graph
 
-    args = list(args)
-    if args and not args[0].startswith("-"):  # `rag3dsg build CAPTURE ...`
-        args = ["--capture", args[0], *args[1:]]
-    config = parse_cli(BuildConfig, args, prog="rag3dsg build",
-                       description="Build the scene graph of a capture: mapping, semantics, edges, graph.json.")
+    @dataclasses.dataclass
+    class BuildCommand(BuildConfig):
+        capture: CapturePath = BuildConfig.capture
+
+    config = _as(BuildConfig, parse_cli(BuildCommand, list(args), prog="rag3dsg build",
+                                        description="Build the scene graph of a capture: mapping, semantics, edges, "
+                                                    "graph.json."))
     result = build_graph(config, progress=_stage_bars())
     print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
           f"metrics.json, graph.rrd")
@@ -143,9 +142,9 @@ def build_command(args: Sequence[str]) -> int:
 
 
 def live_command(args: Sequence[str]) -> int:
-    from backend.live import LiveConfig, live_main_args, run_live
+    from backend.live import LiveConfig, run_live
 
-    config = parse_cli(LiveConfig, live_main_args(list(args)), prog="rag3dsg live",
+    config = parse_cli(LiveConfig, list(args), prog="rag3dsg live",
                        description="Follow a robot's Zenoh stream (gaps backfilled from its MCAP), map frames as they "
                                    "arrive and build the scene graph at the end of the capture. --robot NAME is short "
                                    "for --source.robot NAME.")
@@ -178,11 +177,14 @@ def eval_command(args: Sequence[str]) -> int:
     """`rag3dsg eval RUN --gt FILE [--out FILE.json] [--score.FIELD VALUE ...]`: print and save the scores."""
     from backend.eval.scoring import EvalConfig, run_eval
 
-    args = list(args)
-    if args and not args[0].startswith("-"):  # `rag3dsg eval RUN ...`
-        args = ["--run", args[0], *args[1:]]
-    config = parse_cli(EvalConfig, args, prog="rag3dsg eval",
-                       description="Score a build run's scene graph against ground truth (world.json or a YAML file).")
+    @dataclasses.dataclass(kw_only=True)
+    class EvalCommand(EvalConfig):
+        run: Positional[Annotated[Path, arg(metavar="RUN")]] = EvalConfig.run
+        gt: Path = dataclasses.field()  # required (no default) here: run_eval has nothing to score without it
+
+    config = _as(EvalConfig, parse_cli(EvalCommand, list(args), prog="rag3dsg eval",
+                                       description="Score a build run's scene graph against ground truth (world.json "
+                                                   "or a YAML file)."))
     score, out = run_eval(config)
     print(f"{config.run} against {config.gt}: {score.summary()}\n")
     print(score.markdown())

@@ -139,16 +139,15 @@ class _Progress:
 
 def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | None = None) -> LiveResult:
     """Follow `config.source.robot`'s capture to its end and build its graph (see the module docstring)."""
-    config.source.validate()
     out = Path(config.out)
     capture = Path(config.capture) if str(config.capture) not in ("", ".") else out / "capture"
     config.capture = capture
     if config.world is not None and not Path(config.world).is_file():
         raise FileNotFoundError(f"world file {config.world} does not exist (give the world.json of the simulated capture)")
+    source = ZenohLiveSource(config.source)  # reads the stream key: a bad one fails before anything is written
     recorder = McapRecorder(RecorderConfig(output_dir=capture.parent, capture_name=capture.name))
     if config.world is not None:
         shutil.copyfile(config.world, capture / "world.json")  # build_map finds the world beside the capture
-    source = ZenohLiveSource(config.source)
     kept = _Keep(source, recorder)
     display = _Progress(source, config.progress_every_s)
 
@@ -179,15 +178,3 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
                   out / "stream.json")
     return LiveResult(result, stream, capture, kept.written)
 
-
-def live_main_args(args: list[str]) -> list[str]:
-    """`--robot NAME` is short for `--source.robot NAME`."""
-    out = []
-    for arg in args:
-        if arg == "--robot":
-            out.append("--source.robot")
-        elif arg.startswith("--robot="):
-            out.append("--source.robot=" + arg.split("=", 1)[1])
-        else:
-            out.append(arg)
-    return out

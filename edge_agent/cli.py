@@ -5,18 +5,67 @@
     edge-agent info CAPTURE                                   topics, counts, rates, gaps, pose coverage
     edge-agent recover CAPTURE_OR_FILE [--out DIR]            rebuild files a crash left without a footer
     edge-agent topics                                         the recorded topics and their Zenoh keys
+
+Every command parses a typed config with shared/config.py `parse_cli` (so each takes
+`--config FILE.yaml` too); the positional arguments are the fields marked tyro.conf.Positional.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Annotated, Optional, Sequence
+
+from tyro.conf import Positional, arg
 
 from shared.cli import dispatch
+from shared.config import parse_cli
+from shared.errors import ConfigError
 from shared.topics import ALL_TOPICS, validate_robot_name, zenoh_key
+
+
+@dataclass
+class InfoConfig:
+    """`edge-agent info PATH`: what a capture holds."""
+
+    path: Positional[Path]
+    """A capture directory (with metadata.yaml) or one .mcap file."""
+    gap_threshold_s: Optional[float] = None
+    """List gaps longer than this many seconds; None = 3x each topic's median period."""
+
+    def __post_init__(self) -> None:
+        if self.gap_threshold_s is not None and not self.gap_threshold_s > 0:
+            raise ConfigError(f"gap_threshold_s must be > 0 seconds, got {self.gap_threshold_s!r}")
+
+
+@dataclass
+class RecoverConfig:
+    """`edge-agent recover PATH [--output FILE | --out DIR]`: rebuild the files a crash left without a footer."""
+
+    path: Positional[Path]
+    """A capture directory or one .mcap file."""
+    output: Optional[Path] = None
+    """Output file (single-file recovery only); None = FILE.recovered.mcap beside the source."""
+    out: Annotated[Optional[Path], arg(metavar="DIR")] = None
+    """Write into DIR instead, leaving the source's folder as it is (a capture directory becomes
+    DIR/NAME, a complete capture); for a full disk."""
+
+    def __post_init__(self) -> None:
+        if self.output is not None and self.out is not None:
+            raise ConfigError("give --output FILE or --out DIR, not both")
+
+
+@dataclass
+class TopicsConfig:
+    """`edge-agent topics`: the topics the agent records and their Zenoh keys."""
+
+    robot: str = "scout"
+    """Robot name used in the Zenoh keys."""
+
+    def __post_init__(self) -> None:
+        validate_robot_name(self.robot)
 
 
 def _setup_logging() -> None:
@@ -26,7 +75,6 @@ def _setup_logging() -> None:
 def run_command(args: Sequence[str]) -> int:
     from edge_agent.config import AgentConfig
     from edge_agent.run import describe_summary, run_agent
-    from shared.config import parse_cli
 
     config = parse_cli(AgentConfig, list(args), prog="edge-agent run",
                        description="Capture RGB-D, IMU and LIO odometry, pose every frame, record MCAP.")
@@ -42,36 +90,24 @@ def run_command(args: Sequence[str]) -> int:
 def info_command(args: Sequence[str]) -> int:
     from shared.capture.info import capture_info, format_capture_info
 
-    parser = argparse.ArgumentParser(prog="edge-agent info", description="Summarise a capture directory or .mcap file.")
-    parser.add_argument("path", type=Path, help="a capture directory (with metadata.yaml) or one .mcap file")
-    parser.add_argument("--gap-threshold-s", type=float, default=None,
-                        help="list gaps longer than this (default: 3x each topic's median period)")
-    options = parser.parse_args(list(args))
-    if not options.path.exists():
-        raise FileNotFoundError(f"no such capture: {options.path}")
-    print(format_capture_info(capture_info(options.path, gap_threshold_s=options.gap_threshold_s)))
+    config = parse_cli(InfoConfig, list(args), prog="edge-agent info", description="Summarise a capture directory or .mcap file.")
+    if not config.path.exists():
+        raise FileNotFoundError(f"no such capture: {config.path}")
+    print(format_capture_info(capture_info(config.path, gap_threshold_s=config.gap_threshold_s)))
     return 0
 
 
 def recover_command(args: Sequence[str]) -> int:
     from shared.capture.recover import RecoverError, recover
 
-    parser = argparse.ArgumentParser(
-        prog="edge-agent recover",
-        description="Rebuild .mcap files left without a footer (crash, power cut, full disk): every complete chunk "
-                    "is written to FILE.recovered.mcap; the original is never changed. Exit 1 when the output "
-                    "cannot be written (its partial file is removed).",
-    )
-    parser.add_argument("path", type=Path, help="a capture directory or one .mcap file")
-    parser.add_argument("--output", type=Path, default=None, help="output file (single-file recovery only)")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="write into DIR instead, leaving the source's folder as it is (a capture directory "
-                             "becomes DIR/NAME, a complete capture); for a full disk")
-    options = parser.parse_args(list(args))
-    if not options.path.exists():
-        raise FileNotFoundError(f"no such capture: {options.path}")
+    config = parse_cli(RecoverConfig, list(args), prog="edge-agent recover",
+                       description="Rebuild .mcap files left without a footer (crash, power cut, full disk): every "
+                                   "complete chunk is written to FILE.recovered.mcap; the original is never changed. "
+                                   "Exit 1 when the output cannot be written (its partial file is removed).")
+    if not config.path.exists():
+        raise FileNotFoundError(f"no such capture: {config.path}")
     try:
-        report = recover(options.path, options.output, options.out)
+        report = recover(config.path, config.output, config.out)
     except RecoverError as error:
         print(f"edge-agent recover: error: {error}", file=sys.stderr)
         return 1
@@ -90,11 +126,9 @@ def recover_command(args: Sequence[str]) -> int:
 
 
 def topics_command(args: Sequence[str]) -> int:
-    parser = argparse.ArgumentParser(prog="edge-agent topics", description="Print the topics the agent records and their Zenoh keys.")
-    parser.add_argument("--robot", default="scout", help="robot name used in the Zenoh keys (default: scout)")
-    options = parser.parse_args(list(args))
-    validate_robot_name(options.robot)
-    rows = [(t.name, t.msgtype, t.delivery, zenoh_key(options.robot, t)) for t in ALL_TOPICS]
+    config = parse_cli(TopicsConfig, list(args), prog="edge-agent topics",
+                       description="Print the topics the agent records and their Zenoh keys.")
+    rows = [(t.name, t.msgtype, t.delivery, zenoh_key(config.robot, t)) for t in ALL_TOPICS]
     widths = [max(len(r[i]) for r in rows + [("topic", "type", "delivery", "zenoh key")]) for i in range(4)]
     for row in [("topic", "type", "delivery", "zenoh key"), *rows]:
         print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())

@@ -4,8 +4,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
-from shared.stream import load_stream_key
+import tyro
+
+from shared.errors import ConfigError
 from shared.topics import validate_robot_name
 from shared.zenoh_session import ZenohConfig
 
@@ -14,8 +17,8 @@ from shared.zenoh_session import ZenohConfig
 class LiveSourceConfig:
     """Which robot to follow over Zenoh, and how hard to try for every message."""
 
-    robot: str = "scout"
-    """Robot name: its chunk in the Zenoh keys (rag3dsg/<robot>/...), as the agent's stream.robot."""
+    robot: Annotated[str, tyro.conf.arg(aliases=("--robot",))] = "scout"
+    """Robot name: its chunk in the Zenoh keys (rag3dsg/<robot>/...), as the agent's robot."""
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     """How to reach the robot: peer mode on the LAN, or client mode through a router; TLS and
     access control go in zenoh.extra_json5 (e.g. "transport/link/tls/root_ca_certificate")."""
@@ -50,22 +53,20 @@ class LiveSourceConfig:
     are accepted. Empty: nothing can be authenticated, so a peer that injects messages is only
     detected (the run is then not complete), not kept out."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         owner = type(self).__name__
         validate_robot_name(self.robot)
-        if self.key_file:
-            load_stream_key(self.key_file)
         for name in ("reorder_window_s", "backfill_retry_initial_s", "start_timeout_s"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"{owner}.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
+                raise ConfigError(f"{owner}.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
         for name in ("backfill_query_timeout_s", "backfill_retry_max_s", "gap_give_up_s", "end_query_interval_s",
                      "end_of_stream_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{owner}.{name} must be > 0 seconds, got {getattr(self, name)!r}")
+                raise ConfigError(f"{owner}.{name} must be > 0 seconds, got {getattr(self, name)!r}")
         for name in ("max_buffer_bytes", "backfill_batch_messages"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
+                raise ConfigError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
 
 
 @dataclass

@@ -62,7 +62,6 @@ class ZenohLiveSource(MessageSource):
     """
 
     def __init__(self, config: LiveSourceConfig, on_presence: Callable[[bool], None] | None = None) -> None:
-        config.validate()
         self.config = config
         self.description = f"robot {config.robot} over Zenoh"
         self._on_presence = on_presence

@@ -5,9 +5,9 @@ Each command takes a typed config through shared/config.py `parse_cli`: every fi
 (`rag3dsg build CAPTURE`), and `--config FILE.yaml` loads a saved config first so the arguments
 override it. The resolved config is saved beside every run's outputs.
 
-Where a config class belongs to a stage (MapConfig, BuildConfig, EvalConfig), the command
-declares a subclass here that only marks its positional field, and hands the stage an
-instance of the stage's own class again (`_as`), so saved configs name the stage's class.
+MapConfig and BuildConfig mark CAPTURE positional themselves (and choose their providers as
+subcommands: `perception.segmenter:sam`). `eval` declares a subclass of EvalConfig here that
+makes RUN positional and --gt required, and hands the stage an EvalConfig again (`_as`).
 """
 
 from __future__ import annotations
@@ -23,10 +23,6 @@ from shared.cli import dispatch
 from shared.config import parse_cli
 
 T = TypeVar("T")
-
-CapturePath = Positional[Annotated[Path, arg(metavar="CAPTURE")]]
-"""A capture directory (or .mcap file) given as the first positional argument."""
-
 
 def _as(cls: type[T], config: object) -> T:
     """`config` (an instance of a subclass of `cls`) as a plain `cls`, with the same field values."""
@@ -87,12 +83,7 @@ def convert_command(args: Sequence[str]) -> int:
 def map_command(args: Sequence[str]) -> int:
     from backend.pipeline import MapConfig, build_map
 
-    @dataclasses.dataclass
-    class MapCommand(MapConfig):
-        capture: CapturePath = MapConfig.capture
-
-    config = _as(MapConfig, parse_cli(MapCommand, list(args), prog="rag3dsg map",
-                                      description="Fuse a capture's frames into 3D objects."))
+    config = parse_cli(MapConfig, list(args), prog="rag3dsg map", description="Fuse a capture's frames into 3D objects.")
     result = build_map(config, progress=_progress_bar("mapping"))
     stages = ", ".join(f"{name} {sec:.1f} s" for name, sec in result.seconds_per_stage.items())
     print(f"wrote {result.out}: {len(result.objects)} objects from {result.frames} frames ({stages})")
@@ -118,13 +109,8 @@ def _stage_bars():
 def build_command(args: Sequence[str]) -> int:
     from backend.pipeline import BuildConfig, build_graph
 
-    @dataclasses.dataclass
-    class BuildCommand(BuildConfig):
-        capture: CapturePath = BuildConfig.capture
-
-    config = _as(BuildConfig, parse_cli(BuildCommand, list(args), prog="rag3dsg build",
-                                        description="Build the scene graph of a capture: mapping, semantics, edges, "
-                                                    "graph.json."))
+    config = parse_cli(BuildConfig, list(args), prog="rag3dsg build",
+                       description="Build the scene graph of a capture: mapping, semantics, edges, graph.json.")
     result = build_graph(config, progress=_stage_bars())
     print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
           f"metrics.json, graph.rrd")

@@ -21,6 +21,7 @@ from typing import Callable, Optional
 
 from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.pipeline import BuildConfig, BuildResult, build_graph
+from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig, SimulatedVlmConfig
 from shared.config import save_config
 from shared.sim.pipeline import SimConfig, describe, run_sim
 from shared.sim.scenes import generate_world
@@ -52,9 +53,9 @@ class DemoConfig:
 def demo_build_config() -> BuildConfig:
     """`rag3dsg build` as the demo runs it: simulated providers, every frame of the 3 Hz capture."""
     config = BuildConfig(ingest=CaptureReaderConfig(frame_stride=1))
-    config.perception.segmenter = "simulated"
-    config.perception.embedder = "simulated"
-    config.providers.vlm = "simulated"
+    config.perception.segmenter = SimulatedSegmenterConfig()
+    config.perception.embedder = SimulatedEmbedderConfig()
+    config.providers.vlm = SimulatedVlmConfig()
     return config
 
 

@@ -23,6 +23,7 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
+from shared.errors import InputError
 
 ENV_YOLOX_ONNX = "RAG3DSG_YOLOX_ONNX"
 """Environment variable naming a local yolox_nano.onnx; used when --models.yolox-onnx is not set."""
@@ -69,7 +70,7 @@ MINILM = ModelEntry(
 SAM = ModelEntry(name="Segment Anything checkpoint", knob="--models.sam-checkpoint",
                  install="a SAM .pth checkpoint (e.g. sam_vit_h_4b8939.pth)")
 CLIP = ModelEntry(name="open_clip checkpoint", knob="--models.clip-checkpoint",
-                  install="a weights file for --perception.clip.model-name")
+                  install="a weights file for --perception.embedder.model-name (perception.embedder:clip)")
 REGISTRY: tuple[ModelEntry, ...] = (YOLOX_NANO, MINILM, SAM, CLIP)
 
 
@@ -131,7 +132,7 @@ def download_verified(url: str, sha256: str, dest: Path, timeout_s: float = 60.0
                 out.write(chunk)
         actual = sha256_of(tmp)
         if actual != sha256.lower():
-            raise ValueError(f"download from {url} has sha256 {actual}, expected {sha256}; not using it")
+            raise InputError(f"download from {url} has sha256 {actual}, expected {sha256}; not using it")
         os.replace(tmp, dest)
     finally:
         tmp.unlink(missing_ok=True)

@@ -21,24 +21,32 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, ClassVar
+from typing import TYPE_CHECKING, Annotated, Callable, ClassVar
 
+from tyro.conf import Positional, arg
+
+from backend.edges.build import build_edges
 from backend.edges.candidates import EdgeCandidateConfig
+from backend.edges.geometric_rules import GeometricRuleConfig
+from backend.edges.judges import RelationJudgeConfig
 from backend.export.objects import save_objects
-from backend.graph.build import assemble_graph, build_edges
+from backend.graph.build import assemble_graph
 from backend.graph.scene_graph import SceneGraph
 from backend.ingest.capture_reader import CaptureReadStats, CaptureReaderConfig, CaptureReader
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.mapping.fusion import FusionConfig, FusionStats, make_object_map
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
 from backend.mapping.objects import MapObject
 from backend.models import ModelsConfig
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
-from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers
+from backend.providers import BuildContext
+from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers, usage_of
 from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
+from backend.types import ProviderUsage, RelationJudge
 from backend.viz.rerun_log import RerunLog, VizConfig
 from shared.config import config_to_dict, save_config
+from shared.errors import InputError
 
 if TYPE_CHECKING:
     from backend.simulated.truth import SimulationTruth
@@ -51,7 +59,7 @@ class MapConfig:
     saved_as: ClassVar[str] = "map_config.yaml"
     """File name of the resolved config in the run directory."""
 
-    capture: Path = Path("captures/capture")
+    capture: Positional[Annotated[Path, arg(metavar="CAPTURE")]] = Path("captures/capture")
     """The capture directory (or .mcap file) to map."""
     out: Path = Path("runs/map")
     """Run directory for the objects, the Rerun recording and the resolved config."""
@@ -113,8 +121,9 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
 
     simulation = attach_simulation(config.capture, reader)
     # perception providers
-    segmenter = make_segmenter(config.perception, simulation, models=config.models)
-    embedder = make_embedder(config.perception, simulation, models=config.models)
+    context = BuildContext(models=config.models, simulation=simulation)
+    segmenter = make_segmenter(config.perception, context)
+    embedder = make_embedder(config.perception, context)
     # mapping
     object_map = make_object_map(config.fusion)
     maintainer = MapMaintainer(config.maintenance)
@@ -153,7 +162,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         if progress:
             progress(frames, total)
     if frames == 0:
-        raise ValueError(f"{config.capture}: no posed frames to map ({reader.stats})")
+        raise InputError(f"{config.capture}: no posed frames to map ({reader.stats})")
     t0 = time.perf_counter()
     maintainer.finish(object_map, frames_per_s=_processed_rate(first_frame, last_frame, frames))
     seconds["fusion"] += time.perf_counter() - t0
@@ -186,10 +195,35 @@ class BuildConfig(MapConfig):
     semantics: SemanticsConfig = field(default_factory=SemanticsConfig)
     """The method (or the passive baseline / an ablation) and its parameters."""
     providers: SemanticProvidersConfig = field(default_factory=SemanticProvidersConfig)
-    """Which captioner, merger, background and relation judges run."""
+    """Which captioner, background judge and caption merger run."""
     edges: EdgeCandidateConfig = field(default_factory=EdgeCandidateConfig)
     """Which object pairs are asked for a relation (scaled by fusion.sample.delta_sample); also the
     geometric judge's reach of "near"."""
+    relations: RelationJudgeConfig = field(default_factory=GeometricRuleConfig)
+    """The relation judge of the edges: geometric (rules on the points) or endpoint (an LLM)."""
+
+
+@dataclass
+class ProvidersUsed:
+    """The providers a build's semantics and edges ran with, for provenance and metrics."""
+
+    semantics: SemanticProviders
+    relations: RelationJudge
+    clients: list
+    """Every endpoint client, shared by the roles that use one."""
+
+    def names(self) -> dict[str, str]:
+        return {**self.semantics.names(), "relations": self.relations.name}
+
+    def failures(self) -> dict[str, dict[str, int]]:
+        """Per role, the answers its provider replaced by a fallback, by kind."""
+        failures = self.semantics.failures()
+        if getattr(self.relations, "failures", None):
+            failures["relations"] = dict(sorted(self.relations.failures.items()))
+        return failures
+
+    def usage(self) -> ProviderUsage:
+        return usage_of(self.clients)
 
 
 @dataclass
@@ -203,19 +237,21 @@ class BuildResult:
 
 def run_semantics(objects: list[MapObject], config: BuildConfig, simulation: SimulationTruth | None = None,
                   progress: Callable[[int, int], None] | None = None):
-    """Semantics and edges of fused objects: (semantics, edges, providers, seconds per stage).
+    """Semantics and edges of fused objects: (semantics, edges, providers used, seconds per stage).
     `simulation`: the synthetic world's side channel, for simulated providers (None on real captures)."""
     from backend.perception.embedding import TextEncoder
 
     delta_sample = config.fusion.sample.delta_sample  # one knob: the mapping's, for candidates and "near" alike
-    providers = make_providers(config.providers, simulation, config.edges, delta_sample, config.models)
+    context = BuildContext(models=config.models, simulation=simulation, edges=config.edges, delta_sample=delta_sample)
+    providers = make_providers(config.providers, context)
+    judge = config.relations.build(context)
     text_encoder = TextEncoder(config.models.minilm)
     t0 = time.perf_counter()
     semantics = describe_objects(objects, providers, config.semantics, text_encoder, progress)
     t1 = time.perf_counter()
-    edges = build_edges(objects, semantics, providers.relations, config.edges, delta_sample=delta_sample)
+    edges = build_edges(objects, semantics, judge, config.edges, delta_sample=delta_sample)
     t2 = time.perf_counter()
-    return semantics, edges, providers, {"semantics": t1 - t0, "edges": t2 - t1}
+    return semantics, edges, ProvidersUsed(providers, judge, context.clients()), {"semantics": t1 - t0, "edges": t2 - t1}
 
 
 def _versions() -> dict[str, str]:
@@ -251,7 +287,8 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
     graph = assemble_graph(mapped.objects, semantics, edges, provenance={
         "capture": str(config.capture),
         "config": config_to_dict(config),
-        "providers": {**providers.names(), "segmenter": config.perception.segmenter, "embedder": config.perception.embedder},
+        "providers": {**providers.names(), "segmenter": config.perception.segmenter.kind,
+                      "embedder": config.perception.embedder.kind},
         "versions": _versions(),
     })
     graph.save(out / "graph.json")
@@ -263,7 +300,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
     return BuildResult(graph, semantics, mapped, metrics, out)
 
 
-def run_metrics(mapped: MapResult, graph: SceneGraph, providers: SemanticProviders, seconds: dict[str, float]) -> dict:
+def run_metrics(mapped: MapResult, graph: SceneGraph, providers: ProvidersUsed, seconds: dict[str, float]) -> dict:
     """metrics.json: sizes, timings, provider usage and, on captures of the synthetic world, accuracy."""
     usage = providers.usage()
     failures = providers.failures()

@@ -39,6 +39,27 @@ UNNAMED_CAPTION = "unknown"
 """The caption of a node that nothing named: every answer abstained and mapping had no label."""
 
 
+EDGE_RELATIONS: tuple[str, ...] = ("on", "in", "part of", "near")
+"""What an edge of the scene graph can say (a judge's "none" makes no edge)."""
+
+
+@dataclass
+class Edge:
+    """`source` `relation` `target`, e.g. a mug (source) on a desk (target)."""
+
+    source: int
+    target: int
+    relation: str
+    """One of EDGE_RELATIONS."""
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.relation not in EDGE_RELATIONS:
+            raise ValueError(f"edge {self.source} -> {self.target}: relation must be one of {EDGE_RELATIONS}, got {self.relation!r}")
+        if self.source == self.target:
+            raise ValueError(f"edge from node {self.source} to itself")
+
+
 @dataclass(frozen=True)
 class FramePixels:
     """The image is a box cut from a captured colour frame, unscaled."""
@@ -61,7 +82,7 @@ class RenderedPixels:
 @dataclass(frozen=True, eq=False)
 class SideBySidePixels:
     """The image is two images, each fitted into a `height_px` square, left then right
-    (`backend.semantics.rag.side_by_side`)."""
+    (`backend.image_layout.side_by_side`)."""
 
     left: "PixelSource"
     right: "PixelSource"
@@ -160,6 +181,10 @@ class CaptionMerger(ABC):
 
     @abstractmethod
     def merge(self, captions: list[str], reshot_caption: str) -> str: ...
+
+    def merge_with_rule(self, captions: list[str], reshot_caption: str) -> tuple[str, str]:
+        """The merged caption and how it was reached, for review (by default, the merger's name)."""
+        return self.merge(captions, reshot_caption), self.name
 
 
 class RelationJudge(ABC):

@@ -91,6 +91,7 @@ def run_method(name: str, method: tuple[str, float], capture: Path, stride: int,
     from backend.mapping.downsample import SampleConfig
     from backend.mapping.fusion import FusionConfig
     from backend.pipeline import MapConfig, build_map
+    from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
     import open3d  # noqa: F401  (imported before the baseline RSS is read, as the run needs it)
 
     kind, metres = method
@@ -101,8 +102,8 @@ def run_method(name: str, method: tuple[str, float], capture: Path, stride: int,
                               max_points_per_object=max_points_per_object)
     config = MapConfig(capture=capture, out=out, ingest=CaptureReaderConfig(frame_stride=stride, max_frames=max_frames),
                        fusion=fusion)
-    config.perception.segmenter = "simulated"
-    config.perception.embedder = "simulated"
+    config.perception.segmenter = SimulatedSegmenterConfig()
+    config.perception.embedder = SimulatedEmbedderConfig()
     config.viz.enabled = False
     rss_after_imports = _rss_mb()
     result = build_map(config)

@@ -1218,12 +1218,18 @@ class AnswerTarget(Target):
         self.rgb = np.full((4, 4, 3), 120, np.uint8)
 
     def _providers(self) -> None:
+        from types import SimpleNamespace
+
+        from backend.edges.endpoint_judge import EndpointRelationJudge
         from backend.llm.client import ChatClient, ChatClientConfig
         from backend.semantics.endpoint_providers import EndpointProviders
 
         client = ChatClient(ChatClientConfig(base_url=self.server.base_url, model="fuzz-model", api_key_env=None,
                                              cache_dir=None, max_retries=0, timeout_s=min(10.0, self.timeout_s / 3)))
-        self.providers = EndpointProviders.build(client)
+        semantics = EndpointProviders.build(client)
+        # the four endpoint roles on one client: three of the semantics stage, the edges' judge
+        self.providers = SimpleNamespace(captioner=semantics.captioner, background=semantics.background,
+                                         merger=semantics.merger, relation=EndpointRelationJudge(client))
 
     def _reply(self, rng: random.Random, text: str, ops: list[str]) -> tuple[int, str, bytes]:
         body: Any = completion_body(text)

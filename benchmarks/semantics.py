@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from backend.demo import DemoConfig, demo_build_config, run_demo
-from backend.eval.baselines import conceptgraphs_style, score_semantics_modes
+from backend.baselines import conceptgraphs_style, score_semantics_modes
 from backend.export.objects import load_objects
 from backend.semantics.stage import MODES
 from backend.simulated.truth import SimulationTruth

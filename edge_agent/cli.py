@@ -22,8 +22,8 @@ from tyro.conf import Positional, arg
 
 from shared.cli import dispatch
 from shared.config import parse_cli
-from shared.errors import ConfigError
 from shared.topics import ALL_TOPICS, validate_robot_name, zenoh_key
+from shared.errors import ConfigError
 
 
 @dataclass

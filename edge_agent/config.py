@@ -22,8 +22,8 @@ from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
 from edge_agent.sync.pairing import PairingConfig
 from edge_agent.sync.poses import PoseConfig
-from shared.errors import ConfigError
 from shared.topics import validate_robot_name
+from shared.errors import ConfigError
 
 
 @dataclass

@@ -11,8 +11,8 @@ from pathlib import Path
 from edge_agent.config import AgentConfig
 from edge_agent.pipeline import CaptureSummary, EdgePipeline
 from edge_agent.sensors.base import SensorSource
-from shared.errors import ConfigError
 from shared.se3 import Pose
+from shared.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

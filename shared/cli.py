@@ -14,6 +14,7 @@ from typing import Callable, Mapping, Sequence
 
 from shared.errors import UserError
 
+
 Command = Callable[[Sequence[str]], int]
 
 USER_ERRORS: tuple[type[BaseException], ...] = (UserError, FileExistsError, FileNotFoundError, PermissionError)

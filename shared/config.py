@@ -33,6 +33,7 @@ import yaml
 
 from shared.errors import ConfigError
 
+
 T = TypeVar("T")
 
 __all__ = [
@@ -69,6 +70,23 @@ def _nested_dataclass(annotation: Any) -> type | None:
 def _is_union(annotation: Any) -> bool:
     origin = typing.get_origin(annotation)
     return origin is typing.Union or (origin is not None and getattr(origin, "__name__", "") == "UnionType")
+
+
+def provider_kind(cfg_or_cls: Any) -> str | None:
+    """The `kind` a provider config names itself by (a str class attribute), else None."""
+    kind = getattr(cfg_or_cls if isinstance(cfg_or_cls, type) else type(cfg_or_cls), "kind", None)
+    return kind if isinstance(kind, str) else None
+
+
+def provider_choices(annotation: Any) -> list[type] | None:
+    """The members of a provider union (a field that holds one of several provider configs, each
+    naming itself by `kind`; the command line offers them as subcommands), else None."""
+    if not _is_union(annotation):
+        return None
+    members = [typing.get_args(a)[0] if typing.get_origin(a) is typing.Annotated else a for a in typing.get_args(annotation)]
+    if len(members) < 2 or not all(dataclasses.is_dataclass(m) and provider_kind(m) for m in members):
+        return None
+    return members
 
 
 def _type_name(annotation: Any) -> str:
@@ -143,7 +161,9 @@ def missing_field_docs(cls: type) -> list[str]:
 def config_to_dict(cfg: Any) -> Any:
     """A config as plain YAML data: dataclasses -> dicts, Path -> str, tuples -> lists, Enum -> value."""
     if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
-        return {f.name: config_to_dict(getattr(cfg, f.name)) for f in _init_fields(type(cfg))}
+        data = {f.name: config_to_dict(getattr(cfg, f.name)) for f in _init_fields(type(cfg))}
+        kind = provider_kind(cfg)
+        return {"kind": kind, **data} if kind else data  # a provider config records which it is
     if isinstance(cfg, enum.Enum):
         return config_to_dict(cfg.value)
     if isinstance(cfg, Path):
@@ -193,6 +213,10 @@ class _Merge:
                 known = ", ".join(fields) or "none"
                 raise ConfigError(f"{source}: unknown field '{path}' (fields of {cls.__name__}: {known})")
             annotation = _hints(cls)[key]
+            choices = provider_choices(annotation)
+            if choices is not None:
+                self._merge_provider(choices, base, key, value, path, source)
+                continue
             nested = _nested_dataclass(annotation)
             if nested is not None and isinstance(value, Mapping):
                 if not isinstance(base.get(key), dict):
@@ -208,6 +232,22 @@ class _Merge:
             base[key] = value
             self.sources = {p: s for p, s in self.sources.items() if not p.startswith(f"{path}.")}
             self.sources[path] = source
+
+    def _merge_provider(self, choices: list[type], base: dict, key: str, value: Any, path: str, source: str) -> None:
+        """A provider field: `kind` picks the config class (the current one when left out), whose
+        defaults the other keys are merged over."""
+        kinds = [provider_kind(c) for c in choices]
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: field '{path}' is a provider: a mapping with 'kind' one of {kinds}, got {value!r}")
+        current = base.get(key) if isinstance(base.get(key), dict) else {}
+        kind = value.get("kind", current.get("kind"))
+        if kind not in kinds:
+            raise ConfigError(f"{source}: field '{path}.kind' must be one of {kinds}, got {kind!r}")
+        member = choices[kinds.index(kind)]
+        if current.get("kind") != kind:
+            base[key] = {"kind": kind, **_defaults(member)}
+        self.sources[f"{path}.kind"] = source
+        self._merge(member, base[key], {k: v for k, v in value.items() if k != "kind"}, f"{path}.", source)
 
     def value_at(self, path: str, fallback: Any) -> Any:
         node: Any = self.data
@@ -290,11 +330,37 @@ def _merged(cls: type, path: str | Path | None) -> _Merge:
     return merge
 
 
+def _with_providers_built(cls: type, data: dict, prefix: str = "") -> dict:
+    """`data` with each provider field (a mapping with its `kind`) built into its config class,
+    which dacite cannot pick from a union by itself."""
+    out = dict(data)
+    for f in _init_fields(cls):
+        if f.name not in out:
+            continue
+        annotation = _hints(cls)[f.name]
+        choices = provider_choices(annotation)
+        value = out[f.name]
+        if choices is not None and isinstance(value, Mapping):
+            member = next(c for c in choices if provider_kind(c) == value.get("kind"))
+            fields = {k: v for k, v in value.items() if k != "kind"}
+            try:
+                out[f.name] = dacite.from_dict(member, _with_providers_built(member, fields, f"{prefix}{f.name}."),
+                                               config=_DACITE)
+            except dacite.DaciteFieldError as error:
+                error.update_path(f"{prefix}{f.name}")
+                raise
+            continue
+        nested = _nested_dataclass(annotation)
+        if nested is not None and isinstance(value, Mapping):
+            out[f.name] = _with_providers_built(nested, value, f"{prefix}{f.name}.")
+    return out
+
+
 def _build(cls: type[T], merge: _Merge, name: str | None = None) -> T:
     """`cls` from the merged data, every error a ConfigError that names the source and the field."""
     name = name or cls.__name__
     try:
-        config = dacite.from_dict(cls, merge.data, config=_DACITE)
+        config = dacite.from_dict(cls, _with_providers_built(cls, merge.data), config=_DACITE)
     except dacite.WrongTypeError as error:
         field_path = error.field_path or ""
         source = merge.source_of(field_path)
@@ -331,6 +397,10 @@ def _comment(doc: str, indent: str) -> list[str]:
 
 def _dump(cfg: Any, indent: str, lines: list[str]) -> None:
     docs = field_docs(type(cfg))
+    kind = provider_kind(cfg)
+    if kind:
+        lines.append(f"{indent}# which provider (the command line's subcommand)")
+        lines.append(f"{indent}kind: {_yaml_value(kind, indent)}")
     for f in _init_fields(type(cfg)):
         value = getattr(cfg, f.name)
         lines.extend(_comment(docs.get(f.name, ""), indent))
@@ -410,7 +480,15 @@ def parse_cli(cls: type[T], args: Sequence[str] | None = None, description: str 
         pre.error(str(error))
     text = description if description is not None else (_class_source_docs(cls)[0] or cls.__name__)
     text += "\n\nStart from a YAML file with --config FILE.yaml; the arguments below override it."
-    config = tyro.cli(cls, args=remaining, default=default, description=text, prog=prog)
+    from shared.cli_help import SUMMARY_HELP_OVER_FLAGS, count_flags, positional_fields, summary_help
+    if "--help-all" in remaining:  # tyro's full help: every flag of the chosen providers
+        remaining = ["--help" if a == "--help-all" else a for a in remaining]
+    elif ("-h" in remaining or "--help" in remaining) and count_flags(cls) > SUMMARY_HELP_OVER_FLAGS:
+        print(summary_help(cls, default, prog or cls.__name__, text, positional_fields(cls)), end="")
+        raise SystemExit(0)
+    # Flags may follow the provider subcommands they sit above (`build CAPTURE perception.segmenter:sam --out RUN`).
+    config = tyro.cli(cls, args=remaining, default=default, description=text, prog=prog,
+                      config=(tyro.conf.CascadeSubcommandArgs,))
     bad = nan_fields(config)
     if bad:
         pre.error(f"NaN is not a value for --{', --'.join(name.replace('_', '-') for name in bad)}")

@@ -52,8 +52,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-from shared.errors import InputError
 from shared.topics import ZENOH_PREFIX, topic_by_name, validate_robot_name
+from shared.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -15,6 +15,7 @@ from typing import Literal
 
 from shared.errors import ConfigError
 
+
 Delivery = Literal["reliable", "droppable"]
 RELIABLE: Delivery = "reliable"
 DROPPABLE: Delivery = "droppable"

@@ -14,6 +14,7 @@ from typing import Literal
 from shared.errors import ConfigError
 
 
+
 @dataclass
 class ZenohConfig:
     """How to reach the other side over Zenoh."""

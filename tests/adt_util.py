@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
 

@@ -33,7 +33,10 @@ def simulated_build(config, frame_stride: int):
     from backend.ingest.capture_reader import CaptureReaderConfig
 
     config.ingest = CaptureReaderConfig(frame_stride=frame_stride)
-    config.perception.segmenter = config.perception.embedder = config.providers.vlm = "simulated"
+    from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig, SimulatedVlmConfig
+
+    config.perception.segmenter, config.perception.embedder = SimulatedSegmenterConfig(), SimulatedEmbedderConfig()
+    config.providers.vlm = SimulatedVlmConfig()
     config.maintenance.min_observations = 1
     config.viz.enabled = False
     return config

@@ -40,7 +40,9 @@ def test_sim_help_shows_the_config_docstrings():
     result = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--help"], capture_output=True, text=True)
     assert result.returncode == 0
     assert "Seed of everything random in the run" in result.stdout
-    assert "--imu.rate-hz" in result.stdout
+    assert "--imu.*" in result.stdout and "IMU rate, noise, biases and clock" in result.stdout  # the summary
+    full = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--help-all"], capture_output=True, text=True)
+    assert full.returncode == 0 and "--imu.rate-hz" in full.stdout
 
 
 def test_edge_agent_topics_prints_the_contract(capsys):
@@ -119,7 +121,7 @@ def test_the_live_command_takes_robot_as_short_for_source_robot(capsys):
     assert long.source.robot == "scout7"
     assert parse_cli(LiveConfig, ["--robot", "scout7"]) == long
     assert parse_cli(LiveConfig, ["--robot=scout7"]) == long
-    assert rag3dsg(["live", "--help"]) == 0
+    assert rag3dsg(["live", "--help-all"]) == 0
     assert "--robot STR, --source.robot STR" in capsys.readouterr().out
 
 

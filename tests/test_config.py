@@ -22,8 +22,8 @@ from shared.config import (
     parse_cli,
     save_config,
 )
-from shared.errors import UserError
 from shared.frames import Extrinsics
+from shared.errors import UserError
 
 
 class Mode(Enum):
@@ -304,7 +304,7 @@ def test_nan_is_refused_for_any_field_from_a_file_an_override_or_a_flag(tmp_path
     with pytest.raises(ConfigError, match="fusion.delta_sim"):
         load_config(BuildConfig, write(tmp_path, "fusion:\n  delta_sim: .nan\n", "nan.yaml"))
     path = tmp_path / "c.yaml"
-    path.write_text("providers:\n  geometric:\n    support_gap_m: .nan\n")
+    path.write_text("relations:\n  support_gap_m: .nan\n")  # a field of the current provider (geometric)
     with pytest.raises(ConfigError, match="support_gap_m"):
         load_config(BuildConfig, path)
     with pytest.raises(SystemExit):

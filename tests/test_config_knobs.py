@@ -72,8 +72,8 @@ def test_each_model_has_one_config_field_and_the_registry_names_it():
     assert owners_of(ModelsConfig) == ["models"]
     assert owners_of(TextEncoderConfig) == ["models.minilm"]  # the MiniLM encoder: one config, not one per user
     for knob in ("yolox_onnx", "sam_checkpoint", "clip_checkpoint", "cache_dir"):
-        # (providers.*_endpoint.cache_dir is the LLM answer cache, another knob)
-        assert [p for p in paths_named(knob) if not p.startswith("providers.")] == [f"models.{knob}"], knob
+        # (an endpoint's cache_dir, providers.*.endpoint or relations.endpoint, is the LLM answer cache, another knob)
+        assert [p for p in paths_named(knob) if not p.startswith(("providers.", "relations."))] == [f"models.{knob}"], knob
     # No component keeps a model location of its own.
     for stale in ("model_path", "checkpoint", "download_url", "sha256", "text"):
         assert paths_named(stale) == [], stale
@@ -85,12 +85,13 @@ def test_each_model_has_one_config_field_and_the_registry_names_it():
 def test_the_build_hands_the_mapping_delta_sample_to_candidates_and_the_judge(monkeypatch):
     seen = {}
 
-    def fake_make_providers(config, world, edges, delta_sample, models):
-        seen["providers"] = (edges, delta_sample, models)
-        return type("P", (), {"relations": None})()
+    def fake_make_providers(config, context):
+        seen["providers"] = (context.edges, context.delta_sample, context.models)
+        return None
 
     def fake_build_edges(objects, semantics, judge, config, delta_sample):
         seen["edges"] = (config, delta_sample)
+        seen["judge"] = (judge.proximity, judge.delta_sample)
         return []
 
     monkeypatch.setattr(pipeline, "make_providers", fake_make_providers)
@@ -101,4 +102,5 @@ def test_the_build_hands_the_mapping_delta_sample_to_candidates_and_the_judge(mo
     config.fusion.sample.delta_sample = 0.02
     pipeline.run_semantics([], config, None)
     assert seen["providers"] == (config.edges, 0.02, config.models) and seen["edges"] == (config.edges, 0.02)
+    assert seen["judge"] == (config.edges, 0.02)  # the geometric judge's reach of "near" is the same knob
     assert seen["text"] is config.models.minilm

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from shared.errors import ConfigError, UserError
 from tests.test_config_docs import config_classes
+
+from shared.errors import ConfigError, UserError
 
 # Configs whose files belong to work in progress elsewhere and that still have a validate()
 # (issue 15, point 5). The list may only shrink: a config converted to __post_init__ leaves it.

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from backend.demo import demo_build_config
-from backend.eval.baselines import conceptgraphs_style, score_semantics_modes
+from backend.baselines import conceptgraphs_style, score_semantics_modes
 from backend.export.objects import load_objects
 from backend.simulated.truth import SimulationTruth
 

@@ -13,8 +13,8 @@ from backend.semantics.endpoint_providers import (
     EndpointCaptioner,
     EndpointCaptionMerger,
     EndpointProviders,
-    EndpointRelationJudge,
 )
+from backend.edges.endpoint_judge import EndpointRelationJudge
 from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, FramePixels, ImageQuery, ObjectSummary
 from tests.doubles.openai_server import FakeOpenAIServer, Scripted
 
@@ -126,8 +126,9 @@ def test_the_provider_set_shares_one_client_and_its_usage(server):
     providers.background.is_background(crop(), "a cup")
     providers.merger.merge(["a cup"], "a mug")
     one = ObjectSummary(id=1, caption="cup", center=np.zeros(3), extent=np.ones(3))
-    providers.relation.relate(one, one)
-    assert {p.client for p in (providers.captioner, providers.background, providers.merger, providers.relation)} == {client}
+    judge = EndpointRelationJudge(client)
+    judge.relate(one, one)
+    assert {p.client for p in (providers.captioner, providers.background, providers.merger, judge)} == {client}
     assert client.usage.by_role == {"caption": 1, "background": 1, "consensus": 1, "relation": 1}
     with pytest.raises(ValueError, match="ChatClient"):
         EndpointCaptioner(object())
@@ -245,7 +246,6 @@ def test_an_injected_caption_never_reaches_another_objects_prompt(server):
     name, the blue and yellow objects next to the red one uncertainly; every request is recorded."""
     import itertools
 
-    from backend.edges.geometric_rules import GeometricRelationJudge
     from backend.semantics.factory import SemanticProviders
     from backend.semantics.stage import SemanticsConfig, describe_objects
     from tests.doubles.hash_text_encoder import HashTextEncoder
@@ -268,7 +268,7 @@ def test_an_injected_caption_never_reaches_another_objects_prompt(server):
 
     server.responder = vlm
     endpoint = EndpointProviders.build(client_for(server))
-    providers = SemanticProviders(endpoint.captioner, endpoint.background, endpoint.merger, GeometricRelationJudge())
+    providers = SemanticProviders(endpoint.captioner, endpoint.background, endpoint.merger)
     objects = [coloured_cube(1, 0.0, "red"), coloured_cube(2, 3.0, "green"), coloured_cube(3, 0.5, "blue"),
                coloured_cube(4, 0.45, "yellow")]
     semantics = describe_objects(objects, providers, SemanticsConfig(), HashTextEncoder())

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from backend.eval.gt_overlay import Box, box_pixel_rect, depth_points_in_box, dump_yaml, main, project_box_edges
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.perception.yolox import COCO_CLASSES
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose

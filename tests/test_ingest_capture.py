@@ -255,7 +255,7 @@ def test_errors_name_the_problem(tmp_path):
 
     for field, value in (("frame_stride", 0), ("max_pair_delta_s", 0.0), ("max_frames", -1), ("max_depth_m", -1.0)):
         with pytest.raises(ValueError, match=field):
-            CaptureReaderConfig(**{field: value}).validate()
+            CaptureReaderConfig(**{field: value})
 
 
 def test_an_unfinished_file_asks_for_recover(tmp_path):

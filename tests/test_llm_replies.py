@@ -20,7 +20,8 @@ import pytest
 
 from backend.llm import AnswerError, ChatClient, ChatClientConfig, ChatEndpointError, parse_answer
 from backend.llm.json_answers import ConsensusReply, RelationReply
-from backend.semantics.endpoint_providers import EndpointCaptioner, EndpointRelationJudge
+from backend.edges.endpoint_judge import EndpointRelationJudge
+from backend.semantics.endpoint_providers import EndpointCaptioner
 from backend.types import UNNAMED_CAPTION, ImageQuery, ObjectSummary
 
 

@@ -13,6 +13,7 @@ from backend.cli import main as rag3dsg
 from backend.export.objects import load_objects
 from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.pipeline import BuildConfig, MapConfig, build_graph, build_map
+from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
 from backend.simulated.truth import SimulationTruth
 from shared.sim.pipeline import SimConfig
 from tests.sim_util import record_sim_capture
@@ -32,8 +33,8 @@ def rrd_entities(path: Path) -> set[str]:
 
 def test_a_simulated_capture_maps_to_objects_and_its_side_channel_knows_their_truth(sim_capture, tmp_path):
     config = MapConfig(capture=sim_capture, out=tmp_path / "run", ingest=CaptureReaderConfig(frame_stride=3, max_frames=8))
-    config.perception.segmenter = "simulated"
-    config.perception.embedder = "simulated"
+    config.perception.segmenter = SimulatedSegmenterConfig()
+    config.perception.embedder = SimulatedEmbedderConfig()
     config.maintenance.min_observations = 1
     result = build_map(config)
     assert result.frames == 8 and result.objects and result.simulation is not None
@@ -61,7 +62,7 @@ def test_simulated_providers_refuse_a_real_capture(team_shared, tmp_path):
     assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--out", str(capture),
                     "--max-frames", "3"]) == 0
     config = MapConfig(capture=capture, out=tmp_path / "run")
-    config.perception.segmenter = "simulated"
+    config.perception.segmenter = SimulatedSegmenterConfig()
     config.viz.enabled = False
     with pytest.raises(ValueError, match="synthetic world"):
         build_map(config)
@@ -123,11 +124,11 @@ def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_
     monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test-never-logged")
     with FakeOpenAIServer(endpoint_answer) as server:
         args = [str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
-                "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
-                "--providers.vlm", "endpoint", "--providers.llm", "endpoint", "--providers.relations", "endpoint",
-                "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
-                "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY",
-                "--providers.vlm-endpoint.cache-dir", str(tmp_path / "cache"), "--viz.no-enabled",
+                "perception.segmenter:simulated", "perception.embedder:simulated",
+                "providers.vlm:endpoint", "providers.llm:endpoint", "relations:endpoint",
+                "--providers.vlm.endpoint.base-url", server.base_url, "--providers.vlm.endpoint.model", "llava-test",
+                "--providers.vlm.endpoint.api-key-env", "RAG3DSG_TEST_KEY",
+                "--providers.vlm.endpoint.cache-dir", str(tmp_path / "cache"), "--viz.no-enabled",
                 "--maintenance.min-observations", "1"]
         assert rag3dsg(["build", *args, "--out", str(tmp_path / "first")]) == 0
         first_requests = len(server.requests)
@@ -161,10 +162,10 @@ def test_a_vlm_that_cannot_tell_abstains_and_never_names_a_node(sim_capture, tmp
     monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
     with FakeOpenAIServer(cannot_tell) as server:
         assert rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
-                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
-                        "--providers.vlm", "endpoint", "--providers.vlm-endpoint.base-url", server.base_url,
-                        "--providers.vlm-endpoint.model", "llava-test", "--providers.vlm-endpoint.api-key-env",
-                        "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir", str(tmp_path / "cache"),
+                        "perception.segmenter:simulated", "perception.embedder:simulated",
+                        "providers.vlm:endpoint", "--providers.vlm.endpoint.base-url", server.base_url,
+                        "--providers.vlm.endpoint.model", "llava-test", "--providers.vlm.endpoint.api-key-env",
+                        "RAG3DSG_TEST_KEY", "--providers.vlm.endpoint.cache-dir", str(tmp_path / "cache"),
                         "--viz.no-enabled", "--maintenance.min-observations", "1", "--out", str(tmp_path / "run")]) == 0
     nodes = json.loads((tmp_path / "run" / "graph.json").read_text())["nodes"]
     assert nodes
@@ -196,13 +197,13 @@ def test_a_build_against_an_endpoint_failing_a_fifth_of_its_requests_finishes_an
     monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
     with FakeOpenAIServer(flaky) as server:
         code = rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
-                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
-                        "--providers.vlm", "endpoint", "--providers.llm", "endpoint", "--providers.relations", "endpoint",
-                        "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
-                        "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir",
-                        str(tmp_path / "cache"), "--providers.vlm-endpoint.timeout-s", "0.3",
-                        "--providers.vlm-endpoint.max-retries", "0", "--providers.vlm-endpoint.initial-backoff-s", "0.01",
-                        "--providers.vlm-endpoint.max-backoff-s", "0.01", "--viz.no-enabled",
+                        "perception.segmenter:simulated", "perception.embedder:simulated",
+                        "providers.vlm:endpoint", "providers.llm:endpoint", "relations:endpoint",
+                        "--providers.vlm.endpoint.base-url", server.base_url, "--providers.vlm.endpoint.model", "llava-test",
+                        "--providers.vlm.endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm.endpoint.cache-dir",
+                        str(tmp_path / "cache"), "--providers.vlm.endpoint.timeout-s", "0.3",
+                        "--providers.vlm.endpoint.max-retries", "0", "--providers.vlm.endpoint.initial-backoff-s", "0.01",
+                        "--providers.vlm.endpoint.max-backoff-s", "0.01", "--viz.no-enabled",
                         "--maintenance.min-observations", "1", "--out", str(tmp_path / "run")])
     assert code == 0
     graph = json.loads((tmp_path / "run" / "graph.json").read_text())
@@ -245,10 +246,10 @@ def test_a_5_mb_answer_is_a_counted_failure_and_never_reaches_the_graph_or_the_c
     monkeypatch.setenv("RAG3DSG_TEST_KEY", "sk-test")
     with FakeOpenAIServer(oversized) as server:
         code = rag3dsg(["build", str(sim_capture), "--ingest.max-frames", "6", "--ingest.frame-stride", "3",
-                        "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
-                        "--providers.vlm", "endpoint", "--providers.llm", "endpoint",
-                        "--providers.vlm-endpoint.base-url", server.base_url, "--providers.vlm-endpoint.model", "llava-test",
-                        "--providers.vlm-endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm-endpoint.cache-dir",
+                        "perception.segmenter:simulated", "perception.embedder:simulated",
+                        "providers.vlm:endpoint", "providers.llm:endpoint",
+                        "--providers.vlm.endpoint.base-url", server.base_url, "--providers.vlm.endpoint.model", "llava-test",
+                        "--providers.vlm.endpoint.api-key-env", "RAG3DSG_TEST_KEY", "--providers.vlm.endpoint.cache-dir",
                         str(tmp_path / "cache"), "--viz.no-enabled", "--maintenance.min-observations", "1",
                         "--out", str(tmp_path / "run")])
     assert code == 0 and left == {"caption": 0, "consensus": 0}

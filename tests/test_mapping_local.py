@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.mapping.downsample import SampleConfig
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.perception.base import Detection

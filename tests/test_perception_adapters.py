@@ -7,11 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelNotFound, ModelsConfig
 from backend.perception.base import Detection
 from backend.perception.clip import ClipConfig, ClipEmbedder, padded_crop_box
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
+from backend.providers import BuildContext
 from backend.perception.sam import SamConfig, SamSegmenter, sam_output_to_detection
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
@@ -120,8 +121,7 @@ def test_clip_checkpoint_path(fake_clip, tmp_path):
 def test_factory_builds_gpu_providers(fake_sam, fake_clip, tmp_path):
     ckpt = tmp_path / "sam.pth"
     ckpt.write_bytes(b"w")
-    cfg = PerceptionConfig(segmenter="sam", embedder="clip", sam=SamConfig(device="cpu"),
-                           clip=ClipConfig(model_name="ViT-B-32", device="cpu"))
-    models = ModelsConfig(sam_checkpoint=str(ckpt))
-    assert isinstance(make_segmenter(cfg, models=models), SamSegmenter)
-    assert isinstance(make_embedder(cfg, models=models), ClipEmbedder)
+    cfg = PerceptionConfig(segmenter=SamConfig(device="cpu"), embedder=ClipConfig(model_name="ViT-B-32", device="cpu"))
+    context = BuildContext(models=ModelsConfig(sam_checkpoint=str(ckpt)))
+    assert isinstance(make_segmenter(cfg, context), SamSegmenter)
+    assert isinstance(make_embedder(cfg, context), ClipEmbedder)

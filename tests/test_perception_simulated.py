@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
+from backend.providers import BuildContext
 from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
 from backend.simulated.perception import SimulatedEmbedder, SimulatedSegmenter, category_vector, touching_pairs
 from backend.simulated.truth import SimulationTruth, instance_votes
@@ -144,11 +145,9 @@ def test_embedder_categories_and_noise():
 
 
 def test_factory_builds_simulated_providers():
-    cfg = PerceptionConfig(segmenter="simulated", embedder="simulated")
-    assert isinstance(make_segmenter(cfg, _truth(frames=[])), SimulatedSegmenter)
-    assert isinstance(make_embedder(cfg, _truth(frames=[])), SimulatedEmbedder)
+    cfg = PerceptionConfig(segmenter=SimulatedSegmenterConfig(), embedder=SimulatedEmbedderConfig())
+    assert isinstance(make_segmenter(cfg, BuildContext(simulation=_truth(frames=[]))), SimulatedSegmenter)
+    assert isinstance(make_embedder(cfg, BuildContext(simulation=_truth(frames=[]))), SimulatedEmbedder)
     for make in (make_segmenter, make_embedder):
         with pytest.raises(ValueError, match="synthetic world"):
-            make(cfg)
-    with pytest.raises(ValueError, match="segmenter must be one of"):
-        PerceptionConfig(segmenter="grounded-sam")
+            make(cfg)  # a real capture: no side channel

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backend import models
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception import yolox
 from backend.perception.support_plane import SupportPlaneConfig

@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from backend.graph.build import build_edges
+from backend.edges.build import build_edges
 from backend.graph.scene_graph import Edge, Node, SceneGraph
 from backend.mapping.objects import MapObject
 from backend.types import FramePixels, ImageQuery, RelationAnswer, RelationJudge, RenderedPixels

@@ -23,7 +23,7 @@ from backend.perception.depth_segments import DetectorSegmenter, DetectorSegment
 from backend.models import ModelsConfig
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig
 from backend.semantics.lexicon import is_abstention
-from backend.types import ImageQuery
+from backend.types import FramePixels, ImageQuery
 from tests.adt_util import ADT_FRAMES, adt_root, categories, load_raw, load_upright, rotate_frame_cw, rotate_cw, world_points
 
 pytest.importorskip("onnxruntime")
@@ -157,7 +157,7 @@ def _crop_rows(root: Path, model: Path, rgbd_segments: bool) -> tuple[CropRow, .
             top = int(values[np.argmax(counts)])
             category, inst_name = cats.get(top, (NONE, NONE)) if top else (NONE, NONE)
             # The query exactly as backend/semantics/stage.py crop_queries builds it.
-            query = ImageQuery(rgb=crop.image, instance=crop.instance, mask=crop.mask, kind="crop",
+            query = ImageQuery(rgb=crop.image, source=FramePixels(int(crop.stamp_ns), tuple(crop.box_xyxy)), mask=crop.mask, kind="crop",
                                detector_label=crop.label,
                                detector_score=float(crop.confidence) if crop.label else None)
             rows.append(CropRow(name, crop.label, float(crop.confidence), category, inst_name,

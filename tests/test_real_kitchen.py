@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from backend.cli import main as rag3dsg
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.mapping.downsample import SampleConfig
 from backend.mapping.local_objects import LocalExtractionConfig, extract_local_objects
 from backend.mapping.objects import MapObject
@@ -23,7 +23,6 @@ from backend.models import ModelsConfig
 from backend.pipeline import BuildConfig, build_graph
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.detector_captioner import DetectorCaptioner, DetectorCaptionerConfig, RuleBackgroundJudge
-from backend.edges.geometric_rules import GeometricRelationJudge
 from backend.semantics.factory import SemanticProviders
 from backend.types import UNNAMED_CAPTION
 from backend.semantics.stage import SemanticsConfig, crop_queries, describe_object
@@ -81,7 +80,7 @@ def test_twenty_builds_of_the_real_capture_with_twenty_plane_seeds_never_raise(k
     for seed in range(20):
         config = kitchen_build_config(kitchen_capture, tmp_path / f"run{seed}", team_shared)
         config.viz.enabled = False
-        config.perception.yolox_depth.refine.support.seed = seed
+        config.perception.segmenter.refine.support.seed = seed
         captions = {n.caption for n in build_graph(config).graph.nodes}
         assert {"dining table", "chair", "cup"} <= captions, (seed, captions)
 
@@ -128,7 +127,7 @@ def test_a_real_node_whose_answers_all_abstain_is_not_object_with_reliability_on
     objects = [o for o in frame_zero_objects(team_shared, rgbd_segments=True) if o.crops[0].label is None]
     models = ModelsConfig(yolox_onnx=str(team_shared / "models" / "yolox_nano.onnx"))
     providers = SemanticProviders(DetectorCaptioner(DetectorCaptionerConfig(), models=models), RuleBackgroundJudge(),
-                                  RuleCaptionMerger(), GeometricRelationJudge())
+                                  RuleCaptionMerger())
     abstaining = 0
     for obj in objects:
         result = describe_object(obj, providers, SemanticsConfig(), HashTextEncoder())

@@ -11,7 +11,6 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from backend.edges.geometric_rules import GeometricRelationJudge
 from backend.mapping.objects import Crop, MapObject
 from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.detector_captioner import RuleBackgroundJudge
@@ -35,7 +34,7 @@ def cube_object(object_id: int, labels: dict[str, int] | None = None, crops: int
 
 
 def providers(captioner) -> SemanticProviders:
-    return SemanticProviders(captioner, RuleBackgroundJudge(), RuleCaptionMerger(), GeometricRelationJudge())
+    return SemanticProviders(captioner, RuleBackgroundJudge(), RuleCaptionMerger())
 
 
 @pytest.mark.parametrize("answer", ["object", "Unknown.", "", "I cannot tell what this is.", "an object", "something"])
@@ -141,6 +140,6 @@ def test_a_caption_that_is_no_short_noun_phrase_never_names_a_node_whichever_pro
 
     merged = describe_object(cube_object(2, labels={"chair": 3}),
                              SemanticProviders(ScriptedCaptioner(["chair"], reshot_answer="chair"), RuleBackgroundJudge(),
-                                               TalkativeMerger(), GeometricRelationJudge()),
+                                               TalkativeMerger()),
                              SemanticsConfig(), HashTextEncoder())
     assert merged.final_caption == "invalid"

@@ -378,8 +378,8 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     args = ["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
             "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
             "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "20",
-            "--ingest.frame-stride", "3", "--perception.segmenter", "simulated", "--perception.embedder", "simulated",
-            "--providers.vlm", "simulated", "--maintenance.min-observations", "1", "--viz.no-enabled",
+            "--ingest.frame-stride", "3", "perception.segmenter:simulated", "perception.embedder:simulated",
+            "providers.vlm:simulated", "--maintenance.min-observations", "1", "--viz.no-enabled",
             "--progress-every-s", "0.5"]
     thread = threading.Thread(target=lambda: codes.append(rag3dsg(args)), daemon=True)
     thread.start()

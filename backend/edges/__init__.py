@@ -1,8 +1,9 @@
 """Relation edges between objects (paper section 3.3): candidate pairs, then a RelationJudge.
 
-`candidate_pairs` finds the pairs close enough to be related under the dynamic threshold;
-`GeometricRelationJudge` is the offline default judge (the LLM judge lives with the endpoint
-providers in backend.semantics).
+`candidate_pairs` finds the pairs close enough to be related under the dynamic threshold
+(candidates.py); the judges are `GeometricRelationJudge`, the offline default
+(geometric_rules.py), and `EndpointRelationJudge`, an LLM (endpoint_judge.py), chosen by
+`RelationJudgeConfig` (judges.py); `build_edges` (build.py) runs the stage.
 """
 
 from backend.edges.candidates import (

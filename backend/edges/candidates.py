@@ -47,6 +47,7 @@ from scipy.spatial import cKDTree
 
 from backend.mapping.downsample import SampleConfig
 from backend.types import ObjectSummary
+from shared.errors import ConfigError
 
 
 def mapping_delta_sample(delta_sample: float | None) -> float:
@@ -70,11 +71,11 @@ class EdgeCandidateConfig:
 
     def __post_init__(self) -> None:
         if not self.gap_multiple >= 0:
-            raise ValueError(f"EdgeCandidateConfig.gap_multiple must be >= 0, got {self.gap_multiple}")
+            raise ConfigError(f"EdgeCandidateConfig.gap_multiple must be >= 0, got {self.gap_multiple}")
         if not self.floor_m >= 0:
-            raise ValueError(f"EdgeCandidateConfig.floor_m must be >= 0 metres, got {self.floor_m}")
+            raise ConfigError(f"EdgeCandidateConfig.floor_m must be >= 0 metres, got {self.floor_m}")
         if self.max_pairs_per_object < 0:
-            raise ValueError(f"EdgeCandidateConfig.max_pairs_per_object must be >= 0 (0 = no cap), got {self.max_pairs_per_object}")
+            raise ConfigError(f"EdgeCandidateConfig.max_pairs_per_object must be >= 0 (0 = no cap), got {self.max_pairs_per_object}")
 
     def threshold(self, extent_a: np.ndarray, extent_b: np.ndarray, delta_sample: float | None = None) -> np.ndarray:
         """gap_multiple * delta_nn + floor_m, metres, for box extents (3,) or (N, 3) each; `delta_sample`:

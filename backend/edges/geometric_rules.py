@@ -45,17 +45,21 @@ synthetic kitchen, tests/test_edges.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
 from backend.types import ObjectSummary, RelationAnswer, RelationJudge
+from shared.errors import ConfigError
 
 
 @dataclass
 class GeometricRuleConfig:
     """Tolerances of the geometric relation rules (metres and fractions)."""
+
+    kind: ClassVar[str] = "geometric"
 
     support_gap_m: float = 0.03
     """Largest vertical gap, metres, between a's bottom and b's top for "a on b" (depth noise of a few cm)."""
@@ -93,22 +97,26 @@ class GeometricRuleConfig:
     def __post_init__(self) -> None:
         for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
+                raise ConfigError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
         for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+                raise ConfigError(f"GeometricRuleConfig.{name} must be in [0, 1], got {getattr(self, name)}")
         for name in ("bottom_percentile", "top_percentile"):
             if not 0.0 <= getattr(self, name) <= 100.0:
-                raise ValueError(f"GeometricRuleConfig.{name} must be in [0, 100], got {getattr(self, name)}")
+                raise ConfigError(f"GeometricRuleConfig.{name} must be in [0, 100], got {getattr(self, name)}")
         if not 1 <= self.min_enclosing_sides <= 4:
-            raise ValueError(f"GeometricRuleConfig.min_enclosing_sides must be 1..4, got {self.min_enclosing_sides}")
+            raise ConfigError(f"GeometricRuleConfig.min_enclosing_sides must be 1..4, got {self.min_enclosing_sides}")
         if self.enclosing_height < 0 or self.min_enclosing_points < 0:
-            raise ValueError(f"GeometricRuleConfig.enclosing_height and min_enclosing_points must be >= 0, got "
+            raise ConfigError(f"GeometricRuleConfig.enclosing_height and min_enclosing_points must be >= 0, got "
                              f"{self.enclosing_height}, {self.min_enclosing_points}")
         if self.min_support_points < 1:
-            raise ValueError(f"GeometricRuleConfig.min_support_points must be >= 1, got {self.min_support_points}")
+            raise ConfigError(f"GeometricRuleConfig.min_support_points must be >= 1, got {self.min_support_points}")
         if not self.container_volume_ratio >= 1.0:
-            raise ValueError(f"GeometricRuleConfig.container_volume_ratio must be >= 1, got {self.container_volume_ratio}")
+            raise ConfigError(f"GeometricRuleConfig.container_volume_ratio must be >= 1, got {self.container_volume_ratio}")
+
+    def build(self, context: "BuildContext") -> "GeometricRelationJudge":
+        """The judge; its reach of "near" is the build's edge candidate threshold."""
+        return GeometricRelationJudge(self, context.edges, context.delta_sample)
 
 
 @dataclass

@@ -20,7 +20,7 @@
 
 Boxes are oriented: `extent` is the full size along the object's own axes, `yaw` its rotation
 about +z (map frame, metres). A relation reads "subject relation object" (5 on 1).
-Every problem is a `ValueError` naming the file and the field.
+Every problem is an `InputError` (shared/errors.py, a ValueError too) naming the file and the field.
 """
 
 from __future__ import annotations
@@ -34,6 +34,9 @@ from typing import Any, Optional
 
 import numpy as np
 import yaml
+
+from shared.errors import InputError
+
 
 GT_FORMAT_VERSION = 1
 """The version of the YAML format this module reads."""
@@ -125,9 +128,9 @@ class GroundTruth:
         try:
             data = json.loads(text) if path.suffix.lower() == ".json" else yaml.load(text, Loader=_YamlLoader)
         except (json.JSONDecodeError, yaml.YAMLError) as exc:
-            raise ValueError(f"ground truth {path}: cannot be parsed: {str(exc).splitlines()[0]}") from exc
+            raise InputError(f"ground truth {path}: cannot be parsed: {str(exc).splitlines()[0]}") from exc
         if not isinstance(data, dict):
-            raise ValueError(f"ground truth {path}: expected a mapping at the top level, got {type(data).__name__}")
+            raise InputError(f"ground truth {path}: expected a mapping at the top level, got {type(data).__name__}")
         if "scene" in data and "room" in data:
             return cls.from_world_dict(data, str(path))
         return cls.from_yaml_dict(data, str(path))
@@ -140,7 +143,7 @@ class GroundTruth:
         try:
             world = World.from_dict(data)
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"ground truth {source}: not a readable world.json: {exc}") from exc
+            raise InputError(f"ground truth {source}: not a readable world.json: {exc}") from exc
         objects = [
             GroundTruthObject(
                 id=int(o.id), category=o.category, synonyms=tuple(o.synonyms),
@@ -160,19 +163,19 @@ class GroundTruth:
         """Read the hand-checked YAML format (already parsed into a dict)."""
         version = data.get("format_version")
         if version != GT_FORMAT_VERSION:
-            raise ValueError(f"ground truth {source}: format_version must be {GT_FORMAT_VERSION}, got {version!r}")
+            raise InputError(f"ground truth {source}: format_version must be {GT_FORMAT_VERSION}, got {version!r}")
         raw_objects = data.get("objects")
         if not isinstance(raw_objects, list) or not raw_objects:
-            raise ValueError(f"ground truth {source}: `objects` must be a non-empty list")
+            raise InputError(f"ground truth {source}: `objects` must be a non-empty list")
         with_coco = [isinstance(o, dict) and "coco" in o for o in raw_objects]
         if any(with_coco) and not all(with_coco):
             k = with_coco.index(False)
-            raise ValueError(f"ground truth {source}: objects[{k}] has no `coco` field while other objects do "
+            raise InputError(f"ground truth {source}: objects[{k}] has no `coco` field while other objects do "
                              f"(give every object `coco`, null when it is not a COCO class)")
         objects = [_yaml_object(o, source, f"objects[{k}]") for k, o in enumerate(raw_objects)]
         raw_relations = data.get("relations") or []
         if not isinstance(raw_relations, list):
-            raise ValueError(f"ground truth {source}: `relations` must be a list")
+            raise InputError(f"ground truth {source}: `relations` must be a list")
         relations = [_yaml_relation(r, source, f"relations[{k}]") for k, r in enumerate(raw_relations)]
         name = data.get("name") or Path(source).stem
         gt = cls(str(name), source, objects, relations, coco_known=all(with_coco))
@@ -183,14 +186,14 @@ class GroundTruth:
         ids = [o.id for o in self.objects]
         repeated = sorted({i for i in ids if ids.count(i) > 1})
         if repeated:
-            raise ValueError(f"ground truth {self.source}: objects: repeated ids {repeated}")
+            raise InputError(f"ground truth {self.source}: objects: repeated ids {repeated}")
         known = set(ids)
         for k, r in enumerate(self.relations):
             for role in ("subject", "object"):
                 if getattr(r, role) not in known:
-                    raise ValueError(f"ground truth {self.source}: relations[{k}].{role}: no object with id {getattr(r, role)}")
+                    raise InputError(f"ground truth {self.source}: relations[{k}].{role}: no object with id {getattr(r, role)}")
             if r.subject == r.object:
-                raise ValueError(f"ground truth {self.source}: relations[{k}]: object {r.subject} related to itself")
+                raise InputError(f"ground truth {self.source}: relations[{k}]: object {r.subject} related to itself")
 
 
 class _YamlLoader(yaml.SafeLoader):
@@ -205,8 +208,8 @@ _YamlLoader.add_implicit_resolver("tag:yaml.org,2002:bool", re.compile(r"^(?:tru
                                   list("tTfF"))
 
 
-def _fail(source: str, where: str, message: str) -> ValueError:
-    return ValueError(f"ground truth {source}: {where}: {message}")
+def _fail(source: str, where: str, message: str) -> InputError:
+    return InputError(f"ground truth {source}: {where}: {message}")
 
 
 def _number(value: Any, source: str, where: str) -> float:

@@ -30,8 +30,9 @@ import yaml
 
 from backend.eval.ground_truth import points_in_box
 from backend.ingest.capture_reader import CaptureReader, CaptureReaderConfig
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from shared.camera import CameraIntrinsics
+from shared.errors import InputError
 
 _EDGES = ((0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 """Box edges as corner index pairs; corner i has signs (x, y, z) from its bits (4, 2, 1)."""
@@ -168,7 +169,7 @@ def fit_box(frames: Iterable[PosedFrame], regions: dict[int, tuple[int, int, int
     if z_range is not None:
         points = points[(points[:, 2] >= z_range[0]) & (points[:, 2] <= z_range[1])]
     if len(points) < 10:
-        raise ValueError(f"only {len(points)} depth points in the given regions of frames {sorted(regions)}")
+        raise InputError(f"only {len(points)} depth points in the given regions of frames {sorted(regions)}")
     (_, _), (_, _), angle = cv2.minAreaRect(points[:, :2].astype(np.float32))
     yaw = float(np.deg2rad(angle))
     c, s = np.cos(yaw), np.sin(yaw)

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import json
 import math
-from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -61,6 +60,7 @@ import numpy as np
 from backend.eval.ground_truth import GroundTruth, GroundTruthObject
 from backend.semantics.lexicon import canonical, generic_of, normalize, names_category
 from backend.semantics.lexicon import is_abstention as lexicon_abstains
+from shared.errors import ConfigError, InputError
 
 
 @dataclass
@@ -283,11 +283,11 @@ def load_run(run_dir: str | Path):
     try:
         graph = SceneGraph.load(run_dir / "graph.json")
     except (KeyError, TypeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{run_dir / 'graph.json'}: not a readable scene graph: {exc!r}") from exc
+        raise InputError(f"{run_dir / 'graph.json'}: not a readable scene graph: {exc!r}") from exc
     try:
         objects = load_objects(run_dir)
     except (KeyError, TypeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{run_dir / 'objects.json'}: not a readable object list: {exc!r}") from exc
+        raise InputError(f"{run_dir / 'objects.json'}: not a readable object list: {exc!r}") from exc
     return graph, {o.id: np.asarray(o.points, dtype=float) for o in objects}
 
 
@@ -400,7 +400,7 @@ class EvalConfig:
 def run_eval(config: EvalConfig) -> tuple[GraphScore, Path]:
     """Load the ground truth, score the run, write the JSON; (score, path written)."""
     if config.gt is None:
-        raise ValueError("no ground truth given: pass --gt FILE (a world.json or a ground-truth YAML file)")
+        raise ConfigError("no ground truth given: pass --gt FILE (a world.json or a ground-truth YAML file)")
     gt = GroundTruth.load(config.gt)
     if config.visible_in is not None:
         from dataclasses import replace as replaced

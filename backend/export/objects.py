@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from backend.mapping.objects import Crop, MapObject, SegmentRef
+from shared.errors import InputError
 
 OBJECTS_FORMAT_VERSION = 2
 
@@ -71,7 +72,7 @@ def load_objects(run_dir: Path) -> list[MapObject]:
     run_dir = Path(run_dir)
     data = json.loads((run_dir / "objects.json").read_text(encoding="utf-8"))
     if data.get("format_version") != OBJECTS_FORMAT_VERSION:
-        raise ValueError(f"{run_dir / 'objects.json'}: format_version {data.get('format_version')!r}, "
+        raise InputError(f"{run_dir / 'objects.json'}: format_version {data.get('format_version')!r}, "
                          f"this build reads {OBJECTS_FORMAT_VERSION}")
     arrays = np.load(run_dir / "objects.npz")
     embeddings = {int(i): e for i, e in zip(arrays["ids"], arrays["embeddings"])} if "ids" in arrays else {}

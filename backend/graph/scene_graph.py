@@ -22,8 +22,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional
 
+from backend.types import EDGE_RELATIONS, Edge  # noqa: F401  (graph.json's edges; re-exported)
+
 GRAPH_FORMAT_VERSION = 1
-EDGE_RELATIONS = ("on", "in", "part of", "near")
 
 
 @dataclass
@@ -54,23 +55,6 @@ class Node:
     """The merger's caption from the consensus cluster and the re-shot caption (or "invalid")."""
     caption_rule: str = ""
     """How the final caption was reached (the merge rule, "rag", "passive majority", ...)."""
-
-
-@dataclass
-class Edge:
-    """`source` `relation` `target`, e.g. a mug (source) on a desk (target)."""
-
-    source: int
-    target: int
-    relation: str
-    """One of EDGE_RELATIONS."""
-    reason: str = ""
-
-    def __post_init__(self) -> None:
-        if self.relation not in EDGE_RELATIONS:
-            raise ValueError(f"edge {self.source} -> {self.target}: relation must be one of {EDGE_RELATIONS}, got {self.relation!r}")
-        if self.source == self.target:
-            raise ValueError(f"edge from node {self.source} to itself")
 
 
 @dataclass

@@ -35,7 +35,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.ingest.sources import McapSource, MessageSource
 from shared import messages
 from shared.camera import CameraIntrinsics
@@ -50,6 +50,7 @@ from shared.topics import (
     DEPTH_IMAGE,
     ALL_TOPICS,
 )
+from shared.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 
@@ -83,20 +84,20 @@ class CaptureReaderConfig:
     """Log time to wait for a frame's pose or pose status before counting it unposed, seconds
     (the agent writes them within about a second of the image)."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         owner = type(self).__name__
         if not self.max_pair_delta_s > 0:
-            raise ValueError(f"{owner}.max_pair_delta_s must be > 0 seconds, got {self.max_pair_delta_s!r}")
+            raise ConfigError(f"{owner}.max_pair_delta_s must be > 0 seconds, got {self.max_pair_delta_s!r}")
         if isinstance(self.frame_stride, bool) or not isinstance(self.frame_stride, int) or self.frame_stride < 1:
-            raise ValueError(f"{owner}.frame_stride must be an integer >= 1, got {self.frame_stride!r}")
+            raise ConfigError(f"{owner}.frame_stride must be an integer >= 1, got {self.frame_stride!r}")
         if isinstance(self.max_frames, bool) or not isinstance(self.max_frames, int) or self.max_frames < 0:
-            raise ValueError(f"{owner}.max_frames must be an integer >= 0 (0 = all), got {self.max_frames!r}")
+            raise ConfigError(f"{owner}.max_frames must be an integer >= 0 (0 = all), got {self.max_frames!r}")
         if not self.max_depth_m >= 0:
-            raise ValueError(f"{owner}.max_depth_m must be >= 0 metres (0 = no limit), got {self.max_depth_m!r}")
+            raise ConfigError(f"{owner}.max_depth_m must be >= 0 metres (0 = no limit), got {self.max_depth_m!r}")
         if not self.pose_wait_s > 0:
-            raise ValueError(f"{owner}.pose_wait_s must be > 0 seconds, got {self.pose_wait_s!r}")
+            raise ConfigError(f"{owner}.pose_wait_s must be > 0 seconds, got {self.pose_wait_s!r}")
         if not self.max_pose_distance_m > 0:
-            raise ValueError(f"{owner}.max_pose_distance_m must be > 0 metres, got {self.max_pose_distance_m!r}")
+            raise ConfigError(f"{owner}.max_pose_distance_m must be > 0 metres, got {self.max_pose_distance_m!r}")
 
 
 @dataclass
@@ -164,7 +165,6 @@ class CaptureReader:
 
     def __init__(self, capture: Path | str | MessageSource, config: CaptureReaderConfig | None = None) -> None:
         self.config = config or CaptureReaderConfig()
-        self.config.validate()
         self.source = capture if isinstance(capture, MessageSource) else McapSource(capture)
         self.path = getattr(self.source, "path", self.source.description)
         """The capture's path, or for a stream its description (named in every error)."""
@@ -284,7 +284,7 @@ class CaptureReader:
                     stats.strided_out += 1
                     continue
                 if intrinsics is None:
-                    raise ValueError(f"capture {self.path}: no {CAMERA_INFO.name} came before the colour frame at "
+                    raise InputError(f"capture {self.path}: no {CAMERA_INFO.name} came before the colour frame at "
                                      f"stamp {stamp} ns, so it has no intrinsics")
                 for topic in watched:
                     if topic in self.topics and topic not in companions:
@@ -348,10 +348,10 @@ class CaptureReader:
         if not self.source.replayable:
             _check_topics(self.path, self.topics)
         if stats.size_mismatch and stats.yielded == 0:  # not one damaged header: the capture's sizes disagree
-            raise ValueError(f"{self._first_mismatch} (and in all {stats.size_mismatch} frames read): "
+            raise InputError(f"{self._first_mismatch} (and in all {stats.size_mismatch} frames read): "
                              "colour, depth and camera_info must have one size")
         if stats.posed == 0 and stats.color_frames:
-            raise ValueError(f"no frame of capture {self.path} has a camera pose ({stats.color_frames} colour frames, "
+            raise InputError(f"no frame of capture {self.path} has a camera pose ({stats.color_frames} colour frames, "
                              f"{stats.unposed} paired but unposed, {stats.unpaired_color} without depth); {_HOW_TO_POSE}")
 
     def _frame(self, pending: _Pending, pose: Pose, intrinsics: CameraIntrinsics) -> PosedFrame | None:
@@ -401,13 +401,13 @@ def _check_topics(capture: object, topics: dict[str, str]) -> None:
     """Raise ValueError naming what a capture with these topics lacks to give posed frames."""
     for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO):
         if topic.name not in topics:
-            raise ValueError(f"capture {capture} has no {topic.name} topic ({topic.description.split(';')[0]}); "
+            raise InputError(f"capture {capture} has no {topic.name} topic ({topic.description.split(';')[0]}); "
                              f"its topics are {sorted(topics)}")
     for topic in _BY_NAME.values():
         if topic.name in topics and topics[topic.name] not in ("", topic.msgtype):
-            raise ValueError(f"capture {capture}: topic {topic.name} holds {topics[topic.name]}, expected {topic.msgtype}")
+            raise InputError(f"capture {capture}: topic {topic.name} holds {topics[topic.name]}, expected {topic.msgtype}")
     if CAMERA_POSE.name not in topics:
-        raise ValueError(f"capture {capture} has no camera poses (no {CAMERA_POSE.name} topic); {_HOW_TO_POSE}")
+        raise InputError(f"capture {capture} has no camera poses (no {CAMERA_POSE.name} topic); {_HOW_TO_POSE}")
 
 
 def read_posed_frames(path: Path | str, config: CaptureReaderConfig | None = None,

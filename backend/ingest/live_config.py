@@ -8,9 +8,9 @@ from typing import Annotated
 
 import tyro
 
-from shared.errors import ConfigError
 from shared.topics import validate_robot_name
 from shared.zenoh_session import ZenohConfig
+from shared.errors import ConfigError
 
 
 @dataclass

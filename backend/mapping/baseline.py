@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.mapping.downsample import SampleConfig
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -39,9 +40,9 @@ class FixedVoxelConfig:
 
     def __post_init__(self) -> None:
         if not self.voxel_m > 0:
-            raise ValueError(f"FixedVoxelConfig.voxel_m must be > 0 metres, got {self.voxel_m}")
+            raise ConfigError(f"FixedVoxelConfig.voxel_m must be > 0 metres, got {self.voxel_m}")
         if not -1.0 <= self.phys_bias <= 1.0:
-            raise ValueError(f"FixedVoxelConfig.phys_bias must be in [-1, 1], got {self.phys_bias}")
+            raise ConfigError(f"FixedVoxelConfig.phys_bias must be in [-1, 1], got {self.phys_bias}")
 
 
 class FixedVoxelPolicy:

@@ -29,6 +29,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from shared.errors import ConfigError
+
 Box = tuple[np.ndarray, np.ndarray]
 """An axis-aligned box as its (min corner, max corner), each of shape (3,)."""
 
@@ -46,11 +48,11 @@ class SampleConfig:
 
     def __post_init__(self) -> None:
         if not self.delta_sample > 0:
-            raise ValueError(f"SampleConfig.delta_sample must be > 0 metres, got {self.delta_sample}")
+            raise ConfigError(f"SampleConfig.delta_sample must be > 0 metres, got {self.delta_sample}")
         if self.fixed_voxel_m is not None and not self.fixed_voxel_m > 0:
-            raise ValueError(f"SampleConfig.fixed_voxel_m must be > 0 metres or None, got {self.fixed_voxel_m}")
+            raise ConfigError(f"SampleConfig.fixed_voxel_m must be > 0 metres or None, got {self.fixed_voxel_m}")
         if self.min_voxel_m < 0:
-            raise ValueError(f"SampleConfig.min_voxel_m must be >= 0, got {self.min_voxel_m}")
+            raise ConfigError(f"SampleConfig.min_voxel_m must be >= 0, got {self.min_voxel_m}")
 
     def voxel_size(self, points: np.ndarray, box: Optional[Box] = None) -> float:
         """The voxel edge (metres) this config gives a cloud: fixed, or dynamic from its extent

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from backend.mapping.alignment import translation_icp
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.overlap import disjoint_best_first, nn_ratio
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -50,10 +51,10 @@ class DriftMergeConfig:
     def __post_init__(self) -> None:
         for name in ("max_offset_m", "radius_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"DriftMergeConfig.{name} must be > 0 metres, got {getattr(self, name)!r}")
+                raise ConfigError(f"DriftMergeConfig.{name} must be > 0 metres, got {getattr(self, name)!r}")
         for name in ("min_cosine", "min_overlap_ratio", "min_extent_ratio"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"DriftMergeConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+                raise ConfigError(f"DriftMergeConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
 
 
 def translation_offset(moving: np.ndarray, fixed_tree: cKDTree, fixed: np.ndarray, max_offset_m: float) -> np.ndarray:

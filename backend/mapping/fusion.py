@@ -77,6 +77,7 @@ from backend.mapping.baseline import FixedVoxelConfig, FixedVoxelPolicy
 from backend.mapping.downsample import Box, SampleConfig, bounds, cap_points, downsample, draw_seed
 from backend.mapping.objects import Crop, LocalObject, MapObject
 from backend.mapping.overlap import CandidateRows, ObjectGeometry, nn_count, nn_ratio, overlaps_that_can_win, ratio_to
+from shared.errors import ConfigError
 
 __all__ = ["FusionConfig", "FusionStats", "ObjectMap", "DynamicPolicy", "make_object_map", "nn_count", "nn_ratio", "top_crops"]
 
@@ -113,13 +114,13 @@ class FusionConfig:
 
     def __post_init__(self) -> None:
         if self.method not in ("dynamic", "fixed_voxel"):
-            raise ValueError(f"FusionConfig.method must be 'dynamic' or 'fixed_voxel', got {self.method!r}")
+            raise ConfigError(f"FusionConfig.method must be 'dynamic' or 'fixed_voxel', got {self.method!r}")
         if not 0.0 <= self.min_overlap_ratio <= 1.0:
-            raise ValueError(f"FusionConfig.min_overlap_ratio must be in [0, 1], got {self.min_overlap_ratio}")
+            raise ConfigError(f"FusionConfig.min_overlap_ratio must be in [0, 1], got {self.min_overlap_ratio}")
         if self.max_points_per_object < 0:
-            raise ValueError(f"FusionConfig.max_points_per_object must be >= 0 (0 = no cap), got {self.max_points_per_object}")
+            raise ConfigError(f"FusionConfig.max_points_per_object must be >= 0 (0 = no cap), got {self.max_points_per_object}")
         if self.top_k_crops < 1:
-            raise ValueError(f"FusionConfig.top_k_crops must be >= 1, got {self.top_k_crops}")
+            raise ConfigError(f"FusionConfig.top_k_crops must be >= 1, got {self.top_k_crops}")
 
     def sample_config(self) -> SampleConfig:
         """The downsampling that local extraction must use so its clouds match this method."""

@@ -27,10 +27,11 @@ from typing import Literal
 
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.mapping.downsample import SampleConfig, cap_points, downsample, draw_seed
 from backend.mapping.objects import Crop, LocalObject, SegmentRef
 from backend.perception.base import Detection
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -78,16 +79,16 @@ class LocalExtractionConfig:
 
     def __post_init__(self) -> None:
         if not 0 <= self.min_depth_m < self.max_depth_m:
-            raise ValueError(
+            raise ConfigError(
                 f"need 0 <= min_depth_m < max_depth_m, got min_depth_m={self.min_depth_m}, max_depth_m={self.max_depth_m}"
             )
         if self.outlier_method not in ("dbscan", "statistical", "radius", "none"):
-            raise ValueError(f"unknown outlier_method {self.outlier_method!r}")
+            raise ConfigError(f"unknown outlier_method {self.outlier_method!r}")
         if not 0.0 < self.dbscan_cell_eps_fraction <= 1.0:
-            raise ValueError(f"LocalExtractionConfig.dbscan_cell_eps_fraction must be in (0, 1], got {self.dbscan_cell_eps_fraction}")
+            raise ConfigError(f"LocalExtractionConfig.dbscan_cell_eps_fraction must be in (0, 1], got {self.dbscan_cell_eps_fraction}")
         for name in ("mask_erosion_px", "min_points", "crop_padding_px", "max_points", "max_mask_pixels"):
             if getattr(self, name) < 0:
-                raise ValueError(f"LocalExtractionConfig.{name} must be >= 0, got {getattr(self, name)}")
+                raise ConfigError(f"LocalExtractionConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 def _robust_voxel(points: np.ndarray, sample: SampleConfig) -> float:

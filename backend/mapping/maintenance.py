@@ -46,6 +46,7 @@ from backend.mapping.drift_copies import DriftMergeConfig, merge_drift_copies
 from backend.mapping.fusion import ObjectMap
 from backend.mapping.local_objects import largest_cluster_mask
 from backend.mapping.overlap import bounded_ratio, disjoint_best_first, inside_grown_box
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -89,11 +90,11 @@ class MaintenanceConfig:
 
     def __post_init__(self) -> None:
         if self.interval_frames < 0:
-            raise ValueError(f"MaintenanceConfig.interval_frames must be >= 0, got {self.interval_frames}")
+            raise ConfigError(f"MaintenanceConfig.interval_frames must be >= 0, got {self.interval_frames}")
         if not self.min_observed_s >= 0:
-            raise ValueError(f"MaintenanceConfig.min_observed_s must be >= 0 seconds, got {self.min_observed_s}")
+            raise ConfigError(f"MaintenanceConfig.min_observed_s must be >= 0 seconds, got {self.min_observed_s}")
         if self.denoise_method not in ("dbscan", "statistical"):
-            raise ValueError(f"unknown denoise_method {self.denoise_method!r}")
+            raise ConfigError(f"unknown denoise_method {self.denoise_method!r}")
 
 
 @dataclass

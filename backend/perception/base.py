@@ -9,7 +9,7 @@ from typing import Optional
 
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 
 
 @dataclass

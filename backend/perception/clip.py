@@ -8,18 +8,21 @@ downloads and caches on the user's machine.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import ClassVar, Optional
 
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig, clip_checkpoint
 from backend.perception.base import Detection, Embedder
+from shared.errors import ConfigError
 
 
 @dataclass
 class ClipConfig:
     """Which CLIP model to load and how masks become image crops."""
+
+    kind: ClassVar[str] = "clip"
 
     model_name: str = "ViT-H-14"
     """open_clip architecture name (ConceptGraphs uses ViT-H-14)."""
@@ -36,11 +39,15 @@ class ClipConfig:
 
     def __post_init__(self) -> None:
         if self.crop_padding < 0 or self.min_crop_padding_px < 0:
-            raise ValueError(
+            raise ConfigError(
                 f"crop padding must be >= 0, got crop_padding={self.crop_padding}, min_crop_padding_px={self.min_crop_padding_px}"
             )
         if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+            raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
+
+    def build(self, context: "BuildContext") -> "ClipEmbedder":
+        """The embedder, its weights from the registry."""
+        return ClipEmbedder(self, context.models)
 
 
 def _import_open_clip():

@@ -12,17 +12,18 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field, replace
-from typing import Optional, Protocol
+from typing import ClassVar, Optional, Protocol
 
 import cv2
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception.base import Detection, Segmenter
 from backend.perception.support_plane import SupportPlaneConfig, cut_support_plane
 from backend.perception.yolox import BoxDetection, YoloxConfig
 from shared.camera import CameraIntrinsics
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -42,11 +43,11 @@ class EdgeConfig:
 
     def __post_init__(self) -> None:
         if self.smoothing_px < 1 or self.normal_baseline_px < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"smoothing_px and normal_baseline_px must be >= 1, got {self.smoothing_px}, {self.normal_baseline_px}"
             )
         if self.edge_abs_m < 0 or self.edge_rel < 0:
-            raise ValueError(f"edge thresholds must be >= 0, got edge_abs_m={self.edge_abs_m}, edge_rel={self.edge_rel}")
+            raise ConfigError(f"edge thresholds must be >= 0, got edge_abs_m={self.edge_abs_m}, edge_rel={self.edge_rel}")
 
 
 @dataclass
@@ -332,6 +333,8 @@ def make_masks_exclusive(
 class DetectorSegmenterConfig:
     """The embedded default segmenter: YOLOX boxes refined with depth, plus RGB-D segments."""
 
+    kind: ClassVar[str] = "yolox+depth"
+
     yolox: YoloxConfig = field(default_factory=YoloxConfig)
     """The detector's filtering (its ONNX file: --models.yolox-onnx, backend/models.py)."""
     refine: DepthRefineConfig = field(default_factory=DepthRefineConfig)
@@ -347,6 +350,10 @@ class DetectorSegmenterConfig:
     """A pixel covered by several refined masks goes to the smallest one (see `make_masks_exclusive`)."""
     min_kept_fraction: float = 0.3
     """With exclusive masks, a mask left with less than this fraction of its pixels is dropped."""
+
+    def build(self, context: "BuildContext") -> "DetectorSegmenter":
+        """The segmenter, its YOLOX-Nano file from the registry."""
+        return DetectorSegmenter(self, models=context.models)
 
 
 class DetectorSegmenter(Segmenter):

@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Optional, Protocol
+from typing import ClassVar, Optional, Protocol
 
 import cv2
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig, TextEncoderConfig, minilm_dir
 from backend.perception.base import Detection, Embedder
+from shared.errors import ConfigError
 
 MINILM_DIM = 384
 HUE_BINS, SAT_BINS, VALUE_BINS = 16, 4, 8
@@ -97,13 +98,19 @@ def color_descriptor(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
 class AppearanceLabelConfig:
     """The embedded default embedder: MiniLM label embedding + colour histogram."""
 
+    kind: ClassVar[str] = "appearance+label"
+
     label_weight: float = 0.6
     """Share w of the cosine similarity given to the label term (the rest goes to colour), 0..1
     (the MiniLM encoder itself: --models.minilm, backend/models.py)."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.label_weight <= 1.0:
-            raise ValueError(f"label_weight must be in 0..1, got {self.label_weight}")
+            raise ConfigError(f"label_weight must be in 0..1, got {self.label_weight}")
+
+    def build(self, context: "BuildContext") -> "AppearanceLabelEmbedder":
+        """The embedder, its MiniLM from the registry."""
+        return AppearanceLabelEmbedder(self, models=context.models)
 
 
 class AppearanceLabelEmbedder(Embedder):

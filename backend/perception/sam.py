@@ -8,13 +8,14 @@ sam_vit_h_4b8939.pth downloaded from the segment-anything project). Masks are cl
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import ClassVar, Optional
 
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig, sam_checkpoint
 from backend.perception.base import Detection, Segmenter
+from shared.errors import ConfigError
 
 SAM_MODEL_TYPES = ("vit_h", "vit_l", "vit_b")
 
@@ -23,6 +24,8 @@ SAM_MODEL_TYPES = ("vit_h", "vit_l", "vit_b")
 class SamConfig:
     """The automatic mask generator's settings (segment-anything's names); the checkpoint is
     --models.sam-checkpoint (backend/models.py)."""
+
+    kind: ClassVar[str] = "sam"
 
     model_type: str = "vit_h"
     """Backbone of the checkpoint: vit_h, vit_l or vit_b."""
@@ -47,14 +50,18 @@ class SamConfig:
 
     def __post_init__(self) -> None:
         if self.model_type not in SAM_MODEL_TYPES:
-            raise ValueError(f"model_type must be one of {SAM_MODEL_TYPES}, got {self.model_type!r}")
+            raise ConfigError(f"model_type must be one of {SAM_MODEL_TYPES}, got {self.model_type!r}")
         for name in ("pred_iou_thresh", "stability_score_thresh", "box_nms_thresh"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in 0..1, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be in 0..1, got {getattr(self, name)}")
         if self.points_per_side < 1 or self.points_per_batch < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"points_per_side and points_per_batch must be >= 1, got {self.points_per_side}, {self.points_per_batch}"
             )
+
+    def build(self, context: "BuildContext") -> "SamSegmenter":
+        """The segmenter, its checkpoint from the registry (--models.sam-checkpoint)."""
+        return SamSegmenter(self, context.models)
 
 
 def _import_segment_anything():

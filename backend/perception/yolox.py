@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from backend.models import ModelsConfig, yolox_onnx
+from shared.errors import ConfigError
 
 COCO_CLASSES: tuple[str, ...] = (
     "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat",
@@ -57,16 +58,16 @@ class YoloxConfig:
 
     def __post_init__(self) -> None:
         if self.input_size <= 0 or self.input_size % 32:
-            raise ValueError(f"input_size must be a positive multiple of 32, got {self.input_size}")
+            raise ConfigError(f"input_size must be a positive multiple of 32, got {self.input_size}")
         for name in ("score_threshold", "nms_iou"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be in 0..1, got {value}")
+                raise ConfigError(f"{name} must be in 0..1, got {value}")
         unknown = [c for c in self.ignore_classes if c not in COCO_CLASSES]
         if unknown:
-            raise ValueError(f"ignore_classes has names that are not COCO classes: {unknown}")
+            raise ConfigError(f"ignore_classes has names that are not COCO classes: {unknown}")
         if self.num_threads < 1:
-            raise ValueError(f"num_threads must be >= 1, got {self.num_threads}")
+            raise ConfigError(f"num_threads must be >= 1, got {self.num_threads}")
 
 
 @dataclass

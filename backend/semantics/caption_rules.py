@@ -30,10 +30,11 @@ back as "sofa". `merge_with_reason` reports every rule that fired, in the order 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import ClassVar, Optional
 
 from backend.semantics.lexicon import Lexicon, NounPhrase, default_lexicon
 from backend.types import INVALID_CAPTION, CaptionMerger
+from shared.errors import ConfigError
 
 RULE_SINGLE = "single"
 RULE_AGREE = "agree"
@@ -50,6 +51,8 @@ RULE_NO_CAPTIONS = "no captions"
 class RuleMergerConfig:
     """The deterministic caption merger."""
 
+    kind: ClassVar[str] = "rules"
+
     max_outliers: int = 1
     """Most captions the majority rule may overrule (see the module docs); 0 turns the rule off."""
     keep_shared_modifiers: bool = True
@@ -57,7 +60,10 @@ class RuleMergerConfig:
 
     def __post_init__(self) -> None:
         if self.max_outliers < 0:
-            raise ValueError(f"max_outliers must be >= 0, got {self.max_outliers}")
+            raise ConfigError(f"max_outliers must be >= 0, got {self.max_outliers}")
+
+    def build(self, context: "BuildContext") -> "RuleCaptionMerger":
+        return RuleCaptionMerger(self)
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,10 @@ class RuleCaptionMerger(CaptionMerger):
 
     def merge(self, captions: list[str], reshot_caption: str) -> str:
         return self.merge_with_reason(captions, reshot_caption).caption
+
+    def merge_with_rule(self, captions: list[str], reshot_caption: str) -> tuple[str, str]:
+        decision = self.merge_with_reason(captions, reshot_caption)
+        return decision.caption, decision.rule
 
     def merge_with_reason(self, captions: list[str], reshot_caption: Optional[str]) -> MergeDecision:
         if isinstance(captions, str):

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import cv2
 import numpy as np
@@ -33,6 +33,7 @@ import numpy as np
 from backend.models import ModelsConfig
 from backend.perception.yolox import BoxDetection, YoloxConfig
 from backend.types import BackgroundJudge, Captioner, ImageQuery
+from shared.errors import ConfigError
 
 
 class BoxDetector(Protocol):
@@ -44,6 +45,8 @@ class BoxDetector(Protocol):
 @dataclass
 class DetectorCaptionerConfig:
     """How detector boxes become a caption."""
+
+    kind: ClassVar[str] = "embedded"
 
     yolox: YoloxConfig = field(default_factory=YoloxConfig)
     """The filtering of the YOLOX-Nano detector built when none is injected (its ONNX file: --models.yolox-onnx)."""
@@ -62,16 +65,20 @@ class DetectorCaptionerConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.min_mask_iou <= 1.0:
-            raise ValueError(f"DetectorCaptionerConfig.min_mask_iou must be in (0, 1], got {self.min_mask_iou!r}")
+            raise ConfigError(f"DetectorCaptionerConfig.min_mask_iou must be in (0, 1], got {self.min_mask_iou!r}")
         if self.border_fraction < 0:
-            raise ValueError(f"DetectorCaptionerConfig.border_fraction must be >= 0, got {self.border_fraction!r}")
+            raise ConfigError(f"DetectorCaptionerConfig.border_fraction must be >= 0, got {self.border_fraction!r}")
         from backend.semantics.lexicon import is_abstention
 
         if not is_abstention(self.no_detection_caption):
-            raise ValueError(
+            raise ConfigError(
                 f"DetectorCaptionerConfig.no_detection_caption must be an abstention such as 'unknown' (one that "
                 f"names nothing, see lexicon.yaml), got {self.no_detection_caption!r}"
             )
+
+    def build(self, context: "BuildContext") -> tuple["DetectorCaptioner", "RuleBackgroundJudge"]:
+        """(captioner, background judge): YOLOX-Nano names crops, rules on the caption judge background."""
+        return DetectorCaptioner(self, models=context.models), RuleBackgroundJudge()
 
 
 def box_mask_iou(box_xyxy: tuple[float, float, float, float], mask: np.ndarray) -> float:

@@ -1,8 +1,10 @@
-"""The real providers: a VLM / LLM behind an OpenAI-compatible endpoint (GPT-4o, vLLM LLaVA, Ollama).
+"""The real semantics providers: a VLM / LLM behind an OpenAI-compatible endpoint (GPT-4o, vLLM
+LLaVA, Ollama). The fourth role, the relation judge, is the edges stage's
+(backend/edges/endpoint_judge.py) and works the same way.
 
-All four roles talk through one shared `backend.llm.ChatClient` (or one per role, when the
-VLM and the LLM are different servers) and use the versioned prompt files in
-backend/llm/prompts/. They look only at pixels and text (`ImageQuery.source`, where the pixels
+The roles talk through one shared `backend.llm.ChatClient` (or one per endpoint, when the VLM
+and the LLM are different servers: `BuildContext.chat_client`) and use the versioned prompt
+files in backend/llm/prompts/. They look only at pixels and text (`ImageQuery.source`, where the pixels
 came from, is not sent).
 
 A request that fails degrades that one answer and never the build. When the endpoint fails
@@ -26,15 +28,12 @@ anything else in a context string is left out of the prompt.
 from __future__ import annotations
 
 import json
-import threading
-from collections import Counter
-from dataclasses import dataclass
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Optional
 
-import numpy as np
-
-from backend.llm.client import ChatClient, ChatEndpointError, OversizedAnswer
-from backend.llm.json_answers import BackgroundReply, ConsensusReply, RelationReply, ask_json, parse_caption
+from backend.llm.client import ChatClient, ChatClientConfig, ChatEndpointError
+from backend.llm.endpoint_role import EndpointLlmConfig, EndpointRole
+from backend.llm.json_answers import BackgroundReply, ConsensusReply, ask_json, parse_caption
 from backend.llm.prompt_files import load_prompt
 from backend.caption_checks import MAX_CAPTION_WORDS, context_problem
 from backend.types import (
@@ -44,32 +43,10 @@ from backend.types import (
     Captioner,
     CaptionMerger,
     ImageQuery,
-    ObjectSummary,
-    RelationAnswer,
-    RelationJudge,
 )
 
-
-class _EndpointProvider:
-    def __init__(self, client: ChatClient):
-        if not isinstance(client, ChatClient):
-            raise ValueError(f"an endpoint provider needs a backend.llm.ChatClient, got {type(client).__name__}")
-        self.client = client
-        self.name = client.name
-        self.failures: Counter = Counter()
-        """Answers replaced by the fallback, by kind: "endpoint error: <ChatEndpointError.kind>", "oversized answer",
-        "empty answer", "unusable answer"."""
-        self._failures_lock = threading.Lock()  # objects are described from several threads at once
-
-    def _count_failure(self, kind: str) -> None:
-        with self._failures_lock:
-            self.failures[kind] += 1
-
-    def _count_endpoint_failure(self, error: ChatEndpointError) -> str:
-        """Count a ChatEndpointError by its kind and return the kind."""
-        kind = "oversized answer" if isinstance(error, OversizedAnswer) else f"endpoint error: {error.kind}"
-        self._count_failure(kind)
-        return kind
+if TYPE_CHECKING:
+    from backend.providers import BuildContext
 
 
 def quoted_context(context: str) -> str:
@@ -81,7 +58,7 @@ def quoted_context(context: str) -> str:
     return ", ".join(f'"{name}"' for name in kept) if kept else "nothing known"
 
 
-class EndpointCaptioner(_EndpointProvider, Captioner):
+class EndpointCaptioner(EndpointRole, Captioner):
     """VLM captions: the caption prompt, or with `context` the RAG re-caption prompt."""
 
     def caption(self, image: ImageQuery, context: Optional[str] = None) -> str:
@@ -108,7 +85,7 @@ class EndpointCaptioner(_EndpointProvider, Captioner):
         return caption
 
 
-class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
+class EndpointBackgroundJudge(EndpointRole, BackgroundJudge):
     """VLM background check of the best crop (wall, floor, ceiling, other structure)."""
 
     def is_background(self, image: ImageQuery, caption: str) -> bool:
@@ -124,7 +101,7 @@ class EndpointBackgroundJudge(_EndpointProvider, BackgroundJudge):
         return answer.value.is_background
 
 
-class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
+class EndpointCaptionMerger(EndpointRole, CaptionMerger):
     """LLM consensus caption under the paper's rules (part-whole, size, modifiers, synonyms, else invalid)."""
 
     def merge(self, captions: list[str], reshot_caption: str) -> str:
@@ -141,45 +118,42 @@ class EndpointCaptionMerger(_EndpointProvider, CaptionMerger):
         return answer.value.object_tag
 
 
-def object_json(summary: ObjectSummary) -> dict:
-    """What the relation prompt is told about an object: id, tag, box centre and size (cm precision)."""
-    center = np.asarray(summary.center, dtype=float).reshape(-1)
-    extent = np.asarray(summary.extent, dtype=float).reshape(-1)
-    if center.shape != (3,) or extent.shape != (3,):
-        raise ValueError(f"object {summary.id}: center and extent must be 3-vectors, got {center.shape} and {extent.shape}")
-    return {"id": int(summary.id), "object_tag": summary.caption,
-            "bbox_center": [round(float(v), 2) for v in center], "bbox_extent": [round(float(v), 2) for v in extent]}
-
-
-class EndpointRelationJudge(_EndpointProvider, RelationJudge):
-    """LLM relation among RELATIONS from the two objects' tags and boxes ("a" is the first object)."""
-
-    def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer:
-        query = json.dumps({"object1": object_json(a), "object2": object_json(b)}, ensure_ascii=False)
-        try:
-            answer = ask_json(self.client, load_prompt("relation"), RelationReply,
-                              fields={"objects_json": query}, role="relation")
-        except ChatEndpointError as exc:
-            kind = self._count_endpoint_failure(exc)
-            return RelationAnswer(relation="none", reason=f"{kind}: {exc}")
-        if answer.value is None:
-            self._count_failure("unusable answer")
-            return RelationAnswer(relation="none", reason=f"unusable LLM answer: {answer.error}")
-        return RelationAnswer(relation=answer.value.object_relation, reason=answer.value.reason)
-
-
 @dataclass
 class EndpointProviders:
-    """The four real providers, built on one client for the VLM roles and one for the LLM roles."""
+    """The three semantics roles on endpoints: one client for the VLM roles, one for merging (the
+    relation judge is the edges stage's: backend/edges/endpoint_judge.py)."""
 
     captioner: EndpointCaptioner
     background: EndpointBackgroundJudge
     merger: EndpointCaptionMerger
-    relation: EndpointRelationJudge
 
     @staticmethod
     def build(vlm: ChatClient, llm: Optional[ChatClient] = None) -> "EndpointProviders":
         """`llm` defaults to `vlm`: one endpoint answers everything (GPT-4o)."""
         llm = llm or vlm
-        return EndpointProviders(EndpointCaptioner(vlm), EndpointBackgroundJudge(vlm),
-                                 EndpointCaptionMerger(llm), EndpointRelationJudge(llm))
+        return EndpointProviders(EndpointCaptioner(vlm), EndpointBackgroundJudge(vlm), EndpointCaptionMerger(llm))
+
+
+@dataclass
+class EndpointVlmConfig:
+    """A VLM behind an OpenAI-compatible endpoint names crops, re-shots and composites and judges
+    background (GPT-4o by default; LLaVA on vLLM or Ollama through base_url)."""
+
+    kind: ClassVar[str] = "endpoint"
+
+    endpoint: ChatClientConfig = field(default_factory=ChatClientConfig)
+    """The endpoint; its API key is read from the environment variable api_key_env names."""
+
+    def build(self, context: "BuildContext") -> tuple[EndpointCaptioner, EndpointBackgroundJudge]:
+        client = context.chat_client(self.endpoint)
+        return EndpointCaptioner(client), EndpointBackgroundJudge(client)
+
+
+@dataclass
+class EndpointMergerConfig(EndpointLlmConfig):
+    """Caption merging by an LLM endpoint under the paper's rules (its consensus prompt)."""
+
+    kind: ClassVar[str] = "endpoint"
+
+    def build(self, context: "BuildContext") -> EndpointCaptionMerger:
+        return EndpointCaptionMerger(self.client(context))

@@ -23,13 +23,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Optional, Sequence
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.caption_checks import MAX_CAPTION_WORDS, MAX_CONTEXT_WORDS, context_problem
 from backend.semantics.lexicon import names_something
+from backend.image_layout import side_by_side
 from backend.types import ImageQuery, SideBySidePixels
+from shared.errors import ConfigError
 
 
 @dataclass
@@ -53,13 +54,13 @@ class RagConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.document_fraction <= 1.0:
-            raise ValueError(f"RagConfig.document_fraction must be in (0, 1], got {self.document_fraction}")
+            raise ConfigError(f"RagConfig.document_fraction must be in (0, 1], got {self.document_fraction}")
         if self.k < 1:
-            raise ValueError(f"RagConfig.k must be >= 1, got {self.k}")
+            raise ConfigError(f"RagConfig.k must be >= 1, got {self.k}")
         if not (isinstance(self.context_max_words, int) and 1 <= self.context_max_words <= MAX_CAPTION_WORDS):
-            raise ValueError(f"RagConfig.context_max_words must be in 1..{MAX_CAPTION_WORDS}, got {self.context_max_words!r}")
+            raise ConfigError(f"RagConfig.context_max_words must be in 1..{MAX_CAPTION_WORDS}, got {self.context_max_words!r}")
         if self.retrieval not in ("nearest", "random") or self.selection not in ("reliability", "random"):
-            raise ValueError(f"RagConfig: unknown retrieval {self.retrieval!r} or selection {self.selection!r}")
+            raise ConfigError(f"RagConfig: unknown retrieval {self.retrieval!r} or selection {self.selection!r}")
 
 
 @dataclass
@@ -114,24 +115,6 @@ def anchor_context(anchor_captions: Sequence[str]) -> str:
     """The context handed to the captioner: the anchors' captions, nearest first (document
     captions, which passed the context rule)."""
     return "; ".join(anchor_captions)
-
-
-def _fit(image: np.ndarray, height: int, width: int, nearest: bool) -> np.ndarray:
-    """`image` scaled to `height` rows (aspect kept, at most `width` columns) and padded with
-    zeros on the right to exactly `width` columns."""
-    h, w = image.shape[:2]
-    scale = min(height / h, width / w)
-    size = (max(1, int(round(w * scale))), max(1, int(round(h * scale))))
-    resized = cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
-    out = np.zeros((height, width) + image.shape[2:], dtype=image.dtype)
-    out[: resized.shape[0], : resized.shape[1]] = resized
-    return out
-
-
-def side_by_side(left: np.ndarray, right: np.ndarray, height_px: int, nearest: bool) -> np.ndarray:
-    """`left` and `right` each fitted into a `height_px` square (aspect kept, padded with zeros),
-    joined left to right; `nearest` scales label-like images without mixing values."""
-    return np.concatenate([_fit(left, height_px, height_px, nearest), _fit(right, height_px, height_px, nearest)], axis=1)
 
 
 def composite_query(reshot: ImageQuery, crop: ImageQuery, height_px: int) -> ImageQuery:

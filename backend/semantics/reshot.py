@@ -217,7 +217,6 @@ def reshoot(
     top views are the best min(top_k_views, len(directions))).
     """
     config = config if config is not None else ReshotConfig()
-    config.validate()
     points = validate_points(points)
     colors = _validate_colors(colors, len(points))
     prior_directions = validate_prior_directions(prior_directions)

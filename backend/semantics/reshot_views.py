@@ -56,6 +56,7 @@ from scipy.spatial.transform import Rotation
 
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
+from shared.errors import ConfigError
 
 GRAVITY = np.array([0.0, 0.0, -1.0])
 """Gravity direction in the map frame (z up)."""
@@ -117,46 +118,43 @@ class ReshotConfig:
     """Render all top_k_views for review; False renders only the best one (the one that is captioned)."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         alphas = (self.alpha_vis, self.alpha_horiz, self.alpha_prior)
         if any(a < 0 for a in alphas) or not math.isclose(sum(alphas), 1.0, abs_tol=1e-6):
-            raise ValueError(f"re-shot weights alpha_vis, alpha_horiz, alpha_prior must be >= 0 and sum to 1, got {alphas}")
+            raise ConfigError(f"re-shot weights alpha_vis, alpha_horiz, alpha_prior must be >= 0 and sum to 1, got {alphas}")
         if self.n_views < 1:
-            raise ValueError(f"n_views must be >= 1, got {self.n_views}")
+            raise ConfigError(f"n_views must be >= 1, got {self.n_views}")
         if not 1 <= self.top_k_views <= self.n_views:
-            raise ValueError(f"top_k_views must be in 1..n_views={self.n_views}, got {self.top_k_views}")
+            raise ConfigError(f"top_k_views must be in 1..n_views={self.n_views}, got {self.top_k_views}")
         if self.image_width < 1 or self.image_height < 1:
-            raise ValueError(f"re-shot image size must be positive, got {self.image_width} x {self.image_height}")
+            raise ConfigError(f"re-shot image size must be positive, got {self.image_width} x {self.image_height}")
         if not 0.0 < self.field_of_view_deg < 180.0:
-            raise ValueError(f"field_of_view_deg must be in (0, 180), got {self.field_of_view_deg}")
+            raise ConfigError(f"field_of_view_deg must be in (0, 180), got {self.field_of_view_deg}")
         if not 0.0 < self.object_fill < 1.0:
-            raise ValueError(f"object_fill must be in (0, 1), got {self.object_fill}")
+            raise ConfigError(f"object_fill must be in (0, 1), got {self.object_fill}")
         if self.min_object_radius_m <= 0:
-            raise ValueError(f"min_object_radius_m must be > 0, got {self.min_object_radius_m}")
+            raise ConfigError(f"min_object_radius_m must be > 0, got {self.min_object_radius_m}")
         if self.max_scoring_points < 0:
-            raise ValueError(f"max_scoring_points must be >= 0 (0 = all), got {self.max_scoring_points}")
+            raise ConfigError(f"max_scoring_points must be >= 0 (0 = all), got {self.max_scoring_points}")
         if self.visibility_points_per_pixel <= 0:
-            raise ValueError(f"visibility_points_per_pixel must be > 0, got {self.visibility_points_per_pixel}")
+            raise ConfigError(f"visibility_points_per_pixel must be > 0, got {self.visibility_points_per_pixel}")
         if not 1 <= self.visibility_min_resolution <= self.visibility_max_resolution:
-            raise ValueError(
+            raise ConfigError(
                 "visibility resolutions must satisfy 1 <= min <= max, got "
                 f"{self.visibility_min_resolution}, {self.visibility_max_resolution}"
             )
         if self.visibility_depth_tolerance_px < 0:
-            raise ValueError(f"visibility_depth_tolerance_px must be >= 0, got {self.visibility_depth_tolerance_px}")
+            raise ConfigError(f"visibility_depth_tolerance_px must be >= 0, got {self.visibility_depth_tolerance_px}")
         if not 0 <= self.splat_radius_px <= self.max_splat_radius_px:
-            raise ValueError(
+            raise ConfigError(
                 f"splat radii must satisfy 0 <= splat_radius_px <= max_splat_radius_px, got "
                 f"{self.splat_radius_px}, {self.max_splat_radius_px}"
             )
         if self.visibility_depth_tolerance_ratio < 0:
-            raise ValueError(f"visibility_depth_tolerance_ratio must be >= 0, got {self.visibility_depth_tolerance_ratio}")
+            raise ConfigError(f"visibility_depth_tolerance_ratio must be >= 0, got {self.visibility_depth_tolerance_ratio}")
         if self.splat_spacing_scale < 0:
-            raise ValueError(f"splat_spacing_scale must be >= 0, got {self.splat_spacing_scale}")
+            raise ConfigError(f"splat_spacing_scale must be >= 0, got {self.splat_spacing_scale}")
         if len(self.background_rgb) != 3 or any(not 0 <= int(c) <= 255 for c in self.background_rgb):
-            raise ValueError(f"background_rgb must be three values in 0..255, got {self.background_rgb}")
+            raise ConfigError(f"background_rgb must be three values in 0..255, got {self.background_rgb}")
 
     def intrinsics(self) -> CameraIntrinsics:
         """The re-shot camera: the configured image size and field of view across the shorter side."""

@@ -42,7 +42,6 @@ import numpy as np
 
 from backend.mapping.objects import MapObject
 from backend.caption_checks import is_sane_caption
-from backend.semantics.caption_rules import RuleCaptionMerger
 from backend.semantics.factory import SemanticProviders
 from backend.semantics.lexicon import canonical, names_something, normalize
 from backend.types import INVALID_CAPTION, UNNAMED_CAPTION, FramePixels, ImageQuery
@@ -56,6 +55,8 @@ from backend.semantics.uncertainty import (
     estimate_reliability,
     passive_majority_caption,
 )
+
+from shared.errors import ConfigError
 
 Mode = Literal["full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty"]
 MODES: tuple[str, ...] = ("full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
@@ -82,9 +83,9 @@ class SemanticsConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"SemanticsConfig.mode must be one of {MODES}, got {self.mode!r}")
+            raise ConfigError(f"SemanticsConfig.mode must be one of {MODES}, got {self.mode!r}")
         if self.crop_captions < 1 or self.passive_crops < 1:
-            raise ValueError(f"crop_captions and passive_crops must be >= 1, got {self.crop_captions}, {self.passive_crops}")
+            raise ConfigError(f"crop_captions and passive_crops must be >= 1, got {self.crop_captions}, {self.passive_crops}")
 
     def rag_config(self) -> RagConfig:
         """The RAG settings this mode implies."""
@@ -146,10 +147,8 @@ def _caption(providers: SemanticProviders, query: ImageQuery, context: Optional[
 
 
 def _merge(providers: SemanticProviders, captions: list[str], reference: str) -> tuple[str, str]:
-    if isinstance(providers.merger, RuleCaptionMerger):
-        decision = providers.merger.merge_with_reason(captions, reference)
-        return _sane(decision.caption), decision.rule
-    return _sane(providers.merger.merge(captions, reference)), providers.merger.name
+    caption, rule = providers.merger.merge_with_rule(captions, reference)
+    return _sane(caption), rule
 
 
 def _map_label(obj: MapObject) -> Optional[str]:

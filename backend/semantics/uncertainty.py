@@ -44,6 +44,7 @@ import numpy as np
 
 from backend.semantics.lexicon import normalize
 from backend.types import INVALID_CAPTION
+from shared.errors import ConfigError
 
 
 class TextEncoding(Protocol):
@@ -65,11 +66,11 @@ class UncertaintyConfig:
 
     def __post_init__(self) -> None:
         if self.n_clusters < 1:
-            raise ValueError(f"n_clusters must be >= 1, got {self.n_clusters}")
+            raise ConfigError(f"n_clusters must be >= 1, got {self.n_clusters}")
         if self.n_init < 1:
-            raise ValueError(f"n_init must be >= 1, got {self.n_init}")
+            raise ConfigError(f"n_init must be >= 1, got {self.n_init}")
         if self.distinct_decimals < 0:
-            raise ValueError(f"distinct_decimals must be >= 0, got {self.distinct_decimals}")
+            raise ConfigError(f"distinct_decimals must be >= 0, got {self.distinct_decimals}")
 
 
 @dataclass

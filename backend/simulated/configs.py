@@ -5,11 +5,19 @@ importing the synthetic world."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+from shared.errors import ConfigError
+
+if TYPE_CHECKING:
+    from backend.providers import BuildContext
 
 
 @dataclass
 class SimulatedSegmenterConfig:
     """Noise applied to the ground-truth instance masks (all off: the exact masks)."""
+
+    kind: ClassVar[str] = "simulated"
 
     seed: int = 0
     """Seed of the per-frame generators."""
@@ -33,17 +41,24 @@ class SimulatedSegmenterConfig:
     def __post_init__(self) -> None:
         for name in ("split_prob", "merge_prob", "confidence_mean"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in 0..1, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be in 0..1, got {getattr(self, name)}")
         for name in ("jitter_px", "min_pixels"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.confidence_sigma < 0:
-            raise ValueError(f"confidence_sigma must be >= 0, got {self.confidence_sigma}")
+            raise ConfigError(f"confidence_sigma must be >= 0, got {self.confidence_sigma}")
+
+    def build(self, context: "BuildContext") -> "SimulatedSegmenter":
+        from backend.simulated.perception import SimulatedSegmenter
+
+        return SimulatedSegmenter(context.require_simulation("segmenter"), self)
 
 
 @dataclass
 class SimulatedEmbedderConfig:
     """Ground-truth-derived embeddings: category vector + instance offset + observation noise."""
+
+    kind: ClassVar[str] = "simulated"
 
     seed: int = 0
     """Seed of the instance offsets and the per-frame observation noise."""
@@ -56,14 +71,21 @@ class SimulatedEmbedderConfig:
 
     def __post_init__(self) -> None:
         if self.dim < 2:
-            raise ValueError(f"dim must be >= 2, got {self.dim}")
+            raise ConfigError(f"dim must be >= 2, got {self.dim}")
         if self.instance_sigma < 0 or self.observation_sigma < 0:
-            raise ValueError(f"sigmas must be >= 0, got {self.instance_sigma}, {self.observation_sigma}")
+            raise ConfigError(f"sigmas must be >= 0, got {self.instance_sigma}, {self.observation_sigma}")
+
+    def build(self, context: "BuildContext") -> "SimulatedEmbedder":
+        from backend.simulated.perception import SimulatedEmbedder
+
+        return SimulatedEmbedder(context.require_simulation("embedder"), self)
 
 
 @dataclass
 class SimulatedVlmConfig:
-    """The simulated VLM's reading of images and its confusion model (see the module docs)."""
+    """The simulated VLM's reading of images and its confusion model (see backend/simulated/vlm.py)."""
+
+    kind: ClassVar[str] = "simulated"
 
     modifier_prob: float = 0.3
     """Probability of putting a colour or size word in front of the name, 0..1."""
@@ -99,6 +121,13 @@ class SimulatedVlmConfig:
         ):  # fmt: skip
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
-                raise ValueError(f"SimulatedVlmConfig.{name} must be in 0..1, got {value!r}")
+                raise ConfigError(f"SimulatedVlmConfig.{name} must be in 0..1, got {value!r}")
         if not self.empty_caption.strip():
-            raise ValueError(f"SimulatedVlmConfig.empty_caption must be a non-empty phrase, got {self.empty_caption!r}")
+            raise ConfigError(f"SimulatedVlmConfig.empty_caption must be a non-empty phrase, got {self.empty_caption!r}")
+
+    def build(self, context: "BuildContext") -> tuple["SimulatedCaptioner", "SimulatedBackgroundJudge"]:
+        """(captioner, background judge), both reading the synthetic world's side channel."""
+        from backend.simulated.vlm import SimulatedBackgroundJudge, SimulatedCaptioner
+
+        truth = context.require_simulation("VLM")
+        return SimulatedCaptioner(truth, self), SimulatedBackgroundJudge(truth, self)

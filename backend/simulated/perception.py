@@ -17,7 +17,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.perception.base import Detection, Embedder, Segmenter
 from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig
 from backend.simulated.truth import SimulationTruth, instance_votes

@@ -32,11 +32,13 @@ from typing import Any, Iterable, Optional, Sequence
 import cv2
 import numpy as np
 
+from backend.image_layout import side_by_side
 from backend.mapping.objects import MapObject, SegmentRef
 from backend.types import FramePixels, ImageQuery, PixelSource, RenderedPixels, SideBySidePixels
 from shared import messages
 from shared.sim.world import World
 from shared.topics import SIM_INSTANCE
+from shared.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +110,7 @@ class SimulationTruth:
             self._decoded.move_to_end(stamp_ns)
             return self._decoded[stamp_ns]
         if stamp_ns not in self._encoded:
-            raise ValueError(f"no ground-truth instance image for the frame at stamp {stamp_ns} ns: the synthetic "
+            raise InputError(f"no ground-truth instance image for the frame at stamp {stamp_ns} ns: the synthetic "
                              f"world's providers run only on captures of the synthetic world with {SIM_INSTANCE.name}")
         image = cv2.imdecode(np.frombuffer(self._encoded[stamp_ns], dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         self._remember(stamp_ns, image)
@@ -193,8 +195,6 @@ class SimulationTruth:
             out[drawn] = labels[index[drawn]]
             return out
         if isinstance(source, SideBySidePixels):
-            from backend.semantics.rag import side_by_side
-
             left, right = self._resolve(source.left, None), self._resolve(source.right, None)
             return side_by_side(left.astype(np.uint16), right.astype(np.uint16), source.height_px, nearest=True)
         raise TypeError(f"unknown pixel source {type(source).__name__}")
@@ -218,7 +218,7 @@ class SimulationTruth:
         instance images from the capture; `objects`: the run's saved objects (`load_objects`)."""
         world = world_beside(capture)
         if world is None:
-            raise ValueError(f"{capture} has no {WORLD_FILE} beside it: it is not a capture of the synthetic world")
+            raise InputError(f"{capture} has no {WORLD_FILE} beside it: it is not a capture of the synthetic world")
         path = Path(run_dir) / TRUTH_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path} does not exist: run the build on the simulated capture first")

@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from backend.ingest.frames import PosedFrame
+from backend.ingest.posed_frame import PosedFrame
 from backend.mapping.objects import MapObject
 from backend.perception.base import Detection
 

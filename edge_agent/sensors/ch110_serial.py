@@ -21,13 +21,13 @@ from typing import Optional
 import serial
 
 from edge_agent.sensors.base import SampleCallback, SensorSource
-from shared.errors import ConfigError
 from edge_agent.sensors.ch110 import (
     MAX_PAYLOAD_SIZE, WIRE_G_MPS2, Ch110Parser, Ch110ParserStats, MsCounterUnwrapper, max_frame_rate_hz,
     packet_problem,
     to_imu_sample,
 )
 from shared.timeutil import monotonic_ns, wall_clock_ns
+from shared.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 from edge_agent.sensors.realsense_frames import import_pyrealsense2
+
 from shared.errors import InputError
 
 

@@ -34,9 +34,9 @@ from mcap.records import DataEnd, Message
 from mcap.stream_reader import StreamReader
 
 from shared.capture.recorder import RecorderListener
-from shared.errors import ConfigError
 from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, new_capture_id
 from shared.topics import Topic
+from shared.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

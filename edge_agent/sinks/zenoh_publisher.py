@@ -44,10 +44,10 @@ from typing import Literal, Optional
 from edge_agent.sinks.backfill import BackfillConfig, BackfillStore
 from edge_agent.sinks.backfill_server import BackfillServer, BackfillServerStats
 from shared.capture.recorder import McapRecorder, RecorderListener
-from shared.errors import ConfigError
 from shared.stream import CaptureEnd, StreamAttachment, end_of_capture_key, liveliness_key, load_stream_key
 from shared.topics import ALL_TOPICS, Topic, validate_robot_name, zenoh_key
 from shared.zenoh_session import ZenohConfig, open_session
+from shared.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

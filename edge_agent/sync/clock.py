@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.errors import ConfigError
 from shared.timeutil import NS_PER_SECOND, seconds_to_ns
+from shared.errors import ConfigError
 
 _log = logging.getLogger(__name__)
 _MAX_RISING = 4096

@@ -11,9 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edge_agent.sensors.base import ColorFrame, DepthFrame
-from shared.errors import ConfigError
 from shared.pairing import StampPairCounts, StampPairer
 from shared.timeutil import seconds_to_ns
+from shared.errors import ConfigError
 
 
 @dataclass

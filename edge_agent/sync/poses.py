@@ -30,10 +30,10 @@ import numpy as np
 
 from edge_agent.sensors.base import ImuSample, OdometrySample
 from edge_agent.sync.imu_propagation import ImuHistory, load_gtsam, propagate
-from shared.errors import ConfigError
 from shared.frames import Extrinsics, MountPose
 from shared.se3 import Pose, interpolate
 from shared.timeutil import NS_PER_SECOND, seconds_to_ns
+from shared.errors import ConfigError
 
 INTERPOLATED = "interpolated"
 IMU_PROPAGATED = "imu_propagated"

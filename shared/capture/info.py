@@ -20,9 +20,9 @@ from shared.capture.disk_watch import ImagePause, pauses_from_custom_data
 from shared.capture.layout import capture_files
 from shared.capture.metadata import read_custom_data
 from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
-from shared.errors import InputError
 from shared.timeutil import NS_PER_SECOND, format_stamp
 from shared.topics import CAMERA_POSE, CAMERA_POSE_STATUS, COLOR_IMAGE
+from shared.errors import InputError
 
 DEFAULT_GAP_FACTOR = 3.0
 """A gap is an interval longer than this many times the topic's median interval."""

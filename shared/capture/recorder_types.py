@@ -12,8 +12,8 @@ from mcap.writer import CompressionType
 
 from shared.capture.disk_watch import ImagePause
 from shared.capture.layout import CAPTURE_NAME, CAPTURE_NAME_RULE
-from shared.errors import ConfigError
 from shared.topics import Topic
+from shared.errors import ConfigError
 
 Compression = Literal["none", "lz4", "zstd"]
 COMPRESSION = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}

@@ -10,6 +10,9 @@ from typing import Sequence
 
 import numpy as np
 
+from shared.errors import ConfigError
+
+
 
 def as_generator(rng: np.random.Generator | int) -> np.random.Generator:
     """A numpy Generator from a Generator (used as is) or an integer seed; never the global RNG."""
@@ -22,35 +25,35 @@ def as_generator(rng: np.random.Generator | int) -> np.random.Generator:
 
 def require_finite(owner: str, name: str, value: float) -> None:
     if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be a finite number, got {value!r}")
 
 
 def require_positive(owner: str, name: str, value: float) -> None:
     require_finite(owner, name, value)
     if not value > 0:
-        raise ValueError(f"{owner}.{name} must be positive, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be positive, got {value!r}")
 
 
 def require_non_negative(owner: str, name: str, value: float) -> None:
     require_finite(owner, name, value)
     if value < 0:
-        raise ValueError(f"{owner}.{name} must be >= 0, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be >= 0, got {value!r}")
 
 
 def require_range(owner: str, name: str, value: float, low: float, high: float) -> None:
     """low <= value <= high."""
     require_finite(owner, name, value)
     if not low <= value <= high:
-        raise ValueError(f"{owner}.{name} must be in [{low}, {high}], got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be in [{low}, {high}], got {value!r}")
 
 
 def require_vector3(owner: str, name: str, value: Sequence[float]) -> None:
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{owner}.{name} must be 3 numbers, got {value!r}") from exc
+        raise ConfigError(f"{owner}.{name} must be 3 numbers, got {value!r}") from exc
     if array.shape != (3,) or not np.isfinite(array).all():
-        raise ValueError(f"{owner}.{name} must be 3 finite numbers, got {value!r}")
+        raise ConfigError(f"{owner}.{name} must be 3 finite numbers, got {value!r}")
 
 
 def require_duration(duration_s: float) -> float:

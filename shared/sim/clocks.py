@@ -23,6 +23,7 @@ import numpy as np
 
 from shared.sim.checks import require_finite, require_non_negative, require_positive
 from shared.timeutil import seconds_to_ns
+from shared.errors import ConfigError
 
 NS_PER_S = 1_000_000_000
 
@@ -43,18 +44,15 @@ class ClockConfig:
     """Half-width of the uniform spread of the delay around latency_s, seconds (at most latency_s)."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         require_finite(owner, "offset_s", self.offset_s)
         require_finite(owner, "drift_ppm", self.drift_ppm)
         if abs(self.drift_ppm) > 10_000:
-            raise ValueError(f"{owner}.drift_ppm must be within +-10000 ppm (1 %), got {self.drift_ppm!r}")
+            raise ConfigError(f"{owner}.drift_ppm must be within +-10000 ppm (1 %), got {self.drift_ppm!r}")
         for name in ("jitter_s", "latency_s", "latency_jitter_s"):
             require_non_negative(owner, name, getattr(self, name))
         if self.latency_jitter_s > self.latency_s:
-            raise ValueError(f"{owner}.latency_jitter_s ({self.latency_jitter_s}) exceeds latency_s ({self.latency_s}): "
+            raise ConfigError(f"{owner}.latency_jitter_s ({self.latency_jitter_s}) exceeds latency_s ({self.latency_s}): "
                              "a sample would reach the host before it happened")
 
     @classmethod

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from shared.errors import ConfigError
+
 UINT16_MAX_MM = 65535
 """Largest depth a uint16 millimetre image can hold; farther depth is written as invalid (0)."""
 
@@ -93,17 +95,17 @@ class DepthNoiseConfig:
         for name in ("subpixel_rms_px", "stereo_focal_px", "baseline_m", "min_range_m", "max_range_m"):
             value = getattr(self, name)
             if not value > 0:
-                raise ValueError(f"DepthNoiseConfig.{name} must be > 0, got {value!r}")
+                raise ConfigError(f"DepthNoiseConfig.{name} must be > 0, got {value!r}")
         if not self.max_range_m > self.min_range_m:
-            raise ValueError(
+            raise ConfigError(
                 f"DepthNoiseConfig.max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})"
             )
         if not self.edge_threshold > 0:
-            raise ValueError(f"DepthNoiseConfig.edge_threshold must be > 0, got {self.edge_threshold!r}")
+            raise ConfigError(f"DepthNoiseConfig.edge_threshold must be > 0, got {self.edge_threshold!r}")
         if int(self.edge_band_px) != self.edge_band_px or self.edge_band_px < 0:
-            raise ValueError(f"DepthNoiseConfig.edge_band_px must be an integer >= 0, got {self.edge_band_px!r}")
+            raise ConfigError(f"DepthNoiseConfig.edge_band_px must be an integer >= 0, got {self.edge_band_px!r}")
         if not 0.0 <= self.dropout_fraction < 1.0:
-            raise ValueError(f"DepthNoiseConfig.dropout_fraction must be in [0, 1), got {self.dropout_fraction!r}")
+            raise ConfigError(f"DepthNoiseConfig.dropout_fraction must be in [0, 1), got {self.dropout_fraction!r}")
 
     def depth_rms_m(self, depth_m: np.ndarray | float) -> np.ndarray | float:
         """Depth RMS error in metres at z-depth `depth_m`: z^2 * subpixel / (focal * baseline)."""

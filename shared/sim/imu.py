@@ -25,6 +25,7 @@ from shared.se3 import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from shared.sim.checks import as_generator, require_duration, require_non_negative, require_positive, require_range, require_vector3
 from shared.sim.clocks import ClockConfig, device_stamps_ns, host_receive_ns, sample_times_ns
 from shared.sim.trajectory import Trajectory
+from shared.errors import ConfigError
 
 CH110_G_MPS2 = 9.8
 """The g the CH110 reports acceleration in: HiPNUC's decoders define 1 g on the wire as
@@ -68,9 +69,6 @@ class ImuConfig:
     """The CH110's clock and the serial delivery delay."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         require_range(owner, "rate_hz", self.rate_hz, 200.0, 400.0)
         for name in ("accel_noise_density", "gyro_noise_density", "accel_bias_random_walk", "gyro_bias_random_walk",
@@ -81,8 +79,7 @@ class ImuConfig:
             require_vector3(owner, name, getattr(self, name))
         require_range(owner, "ahrs_yaw_offset_rad", self.ahrs_yaw_offset_rad, -2 * math.pi, 2 * math.pi)
         if not isinstance(self.clock, ClockConfig):
-            raise ValueError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
-        self.clock.validate()
+            raise ConfigError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
 
 
 @dataclass(eq=False)
@@ -153,7 +150,6 @@ class Ch110Record:
 def simulate_imu(trajectory: Trajectory, extrinsics: Extrinsics, config: ImuConfig, duration_s: float,
                  rng: np.random.Generator | int) -> ImuStream:
     """Sample the IMU at config.rate_hz over [0, duration_s] of `trajectory`."""
-    config.validate()
     duration_s = require_duration(duration_s)
     if duration_s > trajectory.duration_s + 1e-9:
         raise ValueError(f"duration_s {duration_s} is longer than the trajectory ({trajectory.duration_s} s)")

@@ -28,6 +28,7 @@ from shared.sim.checks import as_generator, require_duration, require_non_negati
 from shared.sim.clocks import ClockConfig, device_stamps_ns, host_receive_ns, sample_times_ns
 from shared.sim.imu import canonical_xyzw
 from shared.sim.trajectory import Trajectory
+from shared.errors import ConfigError
 
 
 def _default_lidar_clock() -> ClockConfig:
@@ -60,17 +61,13 @@ class LioConfig:
     """The LiDAR's clock (offset from the host's unless PTP is configured) and the processing delay."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         require_range(owner, "rate_hz", self.rate_hz, 1.0, 50.0)
         for name in ("translation_drift_m_per_sqrt_m", "yaw_drift_rad_per_sqrt_m", "yaw_drift_rad_per_sqrt_rad",
                      "position_noise_m", "rotation_noise_rad", "velocity_noise_mps", "angular_velocity_noise_radps"):
             require_non_negative(owner, name, getattr(self, name))
         if not isinstance(self.clock, ClockConfig):
-            raise ValueError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
-        self.clock.validate()
+            raise ConfigError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
 
     def drifts(self) -> bool:
         return any(v > 0 for v in (self.translation_drift_m_per_sqrt_m, self.yaw_drift_rad_per_sqrt_m,
@@ -123,7 +120,6 @@ class OdometryStream:
 def simulate_lio(trajectory: Trajectory, extrinsics: Extrinsics, config: LioConfig, duration_s: float,
                  rng: np.random.Generator | int) -> OdometryStream:
     """Odometry at every scan end k / rate_hz (k >= 1) within [0, duration_s]."""
-    config.validate()
     duration_s = require_duration(duration_s)
     if duration_s > trajectory.duration_s + 1e-9:
         raise ValueError(f"duration_s {duration_s} is longer than the trajectory ({trajectory.duration_s} s)")

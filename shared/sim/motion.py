@@ -16,6 +16,7 @@ import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.optimize import brentq
+from shared.errors import ConfigError
 
 if TYPE_CHECKING:
     from shared.sim.trajectory import TrajectoryConfig
@@ -254,7 +255,7 @@ def look_around_spacing(length: float, config: TrajectoryConfig, cruise_mps: flo
     if length / stops < need:
         stops = math.floor(length / need)
     if stops == 0:
-        raise ValueError(f"TrajectoryConfig.look_around_every_m: the loop ({length:.2f} m) is too short to brake for a "
+        raise ConfigError(f"TrajectoryConfig.look_around_every_m: the loop ({length:.2f} m) is too short to brake for a "
                          f"look-around and relaunch at {cruise_mps:.2f} m/s (that needs {need:.2f} m); lower "
                          "nominal_speed_mps or set look_around_every_m to 0")
     return length / stops

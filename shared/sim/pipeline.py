@@ -36,6 +36,7 @@ from shared.sim.sensors import (
     simulate_lio,
 )
 from shared.sim.trajectory import Trajectory, TrajectoryConfig
+from shared.errors import ConfigError
 
 # Fixed stream numbers: changing one changes only that stream's randomness.
 _STREAM_TRAJECTORY, _STREAM_IMU, _STREAM_LIO, _STREAM_CAMERA, _STREAM_RENDER = 1, 2, 3, 4, 5
@@ -75,15 +76,15 @@ class SimConfig:
     lio: LioConfig = field(default_factory=LioConfig)
     """LIO odometry rate, drift, noise and clock."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if self.scene not in SCENES:
-            raise ValueError(f"unknown scene {self.scene!r}; choose one of {', '.join(SCENES)}")
+            raise ConfigError(f"unknown scene {self.scene!r}; choose one of {', '.join(SCENES)}")
         if not self.seconds > 0:
-            raise ValueError(f"seconds must be positive, got {self.seconds}")
+            raise ConfigError(f"seconds must be positive, got {self.seconds}")
         if not 0 <= self.png_compression <= 9:
-            raise ValueError(f"png_compression must be 0..9, got {self.png_compression}")
+            raise ConfigError(f"png_compression must be 0..9, got {self.png_compression}")
         if self.write_workers < 1:
-            raise ValueError(f"write_workers must be at least 1, got {self.write_workers}")
+            raise ConfigError(f"write_workers must be at least 1, got {self.write_workers}")
 
 
 @dataclass
@@ -118,7 +119,6 @@ def _prepare_output(out: Path, overwrite: bool) -> None:
 
 def run_sim(config: SimConfig, progress: Callable[[int, int], None] | None = None) -> SimSummary:
     """Generate, simulate and render one run into `config.out`."""
-    config.validate()
     started = time.perf_counter()
     out = Path(config.out)
     _prepare_output(out, config.overwrite)

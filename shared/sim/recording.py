@@ -38,6 +38,7 @@ from shared.camera import CameraIntrinsics
 from shared.frames import Extrinsics, MountPose
 from shared.se3 import Pose
 from shared.sim.world import World
+from shared.errors import InputError
 
 RECORDING_FORMAT_VERSION = 1
 
@@ -122,7 +123,7 @@ def _imread(path: Path, flags: int, expect_dtype=None) -> np.ndarray:
     if image is None:
         raise FileNotFoundError(f"cannot read image {path} (missing or not a PNG)")
     if expect_dtype is not None and image.dtype != expect_dtype:
-        raise ValueError(f"{path}: expected {np.dtype(expect_dtype).name} pixels, found {image.dtype}")
+        raise InputError(f"{path}: expected {np.dtype(expect_dtype).name} pixels, found {image.dtype}")
     return image
 
 
@@ -150,7 +151,7 @@ def write_table(path: Path, columns: tuple[str, ...], int_part: np.ndarray, floa
     else:
         float_part = np.asarray(float_part, dtype=float).reshape(len(float_part), -1)
         if len(float_part) != len(int_part):
-            raise ValueError(f"{path.name}: {len(int_part)} time rows but {len(float_part)} value rows")
+            raise InputError(f"{path.name}: {len(int_part)} time rows but {len(float_part)} value rows")
         for ints, floats in zip(int_part, float_part):
             lines.append(",".join([*(str(int(x)) for x in ints), *(_fmt(x) for x in floats)]))
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -168,7 +169,7 @@ def read_table(path: Path, expected_columns: tuple[str, ...], n_int: int) -> tup
     with path.open(encoding="utf-8") as f:
         header = f.readline().strip().split(",")
     if tuple(header) != expected_columns:
-        raise ValueError(f"{path}: columns {header} do not match the expected {list(expected_columns)}")
+        raise InputError(f"{path}: columns {header} do not match the expected {list(expected_columns)}")
     rows = np.loadtxt(path, delimiter=",", skiprows=1, dtype=str, ndmin=2)
     if rows.size == 0:
         return np.zeros((0, n_int), np.int64), np.zeros((0, len(expected_columns) - n_int))
@@ -212,7 +213,7 @@ class SimRecording:
         self.manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
         version = self.manifest.get("format_version")
         if self.manifest.get("format") != "rag3dsg-sim" or version != RECORDING_FORMAT_VERSION:
-            raise ValueError(
+            raise InputError(
                 f"{manifest_path}: format {self.manifest.get('format')!r} v{version}; "
                 f"this build reads rag3dsg-sim v{RECORDING_FORMAT_VERSION}"
             )

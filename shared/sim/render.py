@@ -39,6 +39,7 @@ from shared.sim.depth_noise import DepthNoiseConfig, apply_depth_noise, standard
 from shared.sim.patterns import PATTERN_CODE as _PATTERN_CODE
 from shared.sim.patterns import secondary_pattern_mask
 from shared.sim.world import PATTERNS, Box, Cylinder, Sphere, World
+from shared.errors import ConfigError
 
 _KIND_BOX, _KIND_CYLINDER, _KIND_SPHERE = 0, 1, 2
 _MAX_INSTANCE_ID = 65535
@@ -76,23 +77,23 @@ class RenderConfig:
     def __post_init__(self) -> None:
         k = self.intrinsics
         if k.width <= 0 or k.height <= 0:
-            raise ValueError(f"RenderConfig.intrinsics: image size must be positive, got {k.width}x{k.height}")
+            raise ConfigError(f"RenderConfig.intrinsics: image size must be positive, got {k.width}x{k.height}")
         if not (k.fx > 0 and k.fy > 0):
-            raise ValueError(f"RenderConfig.intrinsics: focal lengths must be > 0, got fx={k.fx}, fy={k.fy}")
+            raise ConfigError(f"RenderConfig.intrinsics: focal lengths must be > 0, got fx={k.fx}, fy={k.fy}")
         light = np.asarray(self.light_direction, dtype=float)
         if light.shape != (3,) or not np.linalg.norm(light) > 0:
-            raise ValueError(f"RenderConfig.light_direction must be a non-zero 3-vector, got {self.light_direction!r}")
+            raise ConfigError(f"RenderConfig.light_direction must be a non-zero 3-vector, got {self.light_direction!r}")
         if np.asarray(self.background_color).shape != (3,):
-            raise ValueError(f"RenderConfig.background_color must be RGB, got {self.background_color!r}")
+            raise ConfigError(f"RenderConfig.background_color must be RGB, got {self.background_color!r}")
         for name in ("light_intensity", "ambient", "rgb_noise_sigma"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"RenderConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+                raise ConfigError(f"RenderConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.cylinder_resolution < 3:
-            raise ValueError(f"RenderConfig.cylinder_resolution must be >= 3, got {self.cylinder_resolution}")
+            raise ConfigError(f"RenderConfig.cylinder_resolution must be >= 3, got {self.cylinder_resolution}")
         if self.sphere_resolution < 2:
-            raise ValueError(f"RenderConfig.sphere_resolution must be >= 2, got {self.sphere_resolution}")
+            raise ConfigError(f"RenderConfig.sphere_resolution must be >= 2, got {self.sphere_resolution}")
         if self.raycast_threads < 0:
-            raise ValueError(f"RenderConfig.raycast_threads must be >= 0, got {self.raycast_threads}")
+            raise ConfigError(f"RenderConfig.raycast_threads must be >= 0, got {self.raycast_threads}")
 
 
 @dataclass

@@ -18,6 +18,7 @@ from shared.sim.catalog import draw_appearance
 from shared.sim.geometry import box_distance, far_apart
 from shared.sim.scene_builder import SceneBuilder
 from shared.sim.world import Box, Relation, Room, World
+from shared.errors import ConfigError
 
 SCENES: tuple[str, ...] = ("office", "living_room", "kitchen")
 """The layouts `generate_world` knows."""
@@ -68,20 +69,20 @@ class SceneConfig:
     min_occlusion_fraction: float = 0.6
     """Share of the waypoints that see an occluded object whose line of sight its occluder must block."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if not 1 <= self.min_objects <= self.max_objects:
-            raise ValueError(f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}")
+            raise ConfigError(f"need 1 <= min_objects <= max_objects, got {self.min_objects} and {self.max_objects}")
         for name in ("room_width_m", "room_depth_m", "room_height_m"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise ValueError(f"{name} must be an increasing positive range, got {(lo, hi)}")
+                raise ConfigError(f"{name} must be an increasing positive range, got {(lo, hi)}")
         if self.loop_inset_m < self.wall_clearance_m:
-            raise ValueError(f"loop_inset_m {self.loop_inset_m} is below wall_clearance_m {self.wall_clearance_m}")
+            raise ConfigError(f"loop_inset_m {self.loop_inset_m} is below wall_clearance_m {self.wall_clearance_m}")
         inner = min(self.room_width_m[0], self.room_depth_m[0]) - 2 * self.loop_inset_m
         if not 0 < self.loop_corner_radius_m <= inner / 2:
-            raise ValueError(f"loop_corner_radius_m {self.loop_corner_radius_m} must be in (0, {inner / 2:.2f}] for these rooms")
+            raise ConfigError(f"loop_corner_radius_m {self.loop_corner_radius_m} must be in (0, {inner / 2:.2f}] for these rooms")
         if self.waypoint_spacing_m <= 0:
-            raise ValueError(f"waypoint_spacing_m must be positive, got {self.waypoint_spacing_m}")
+            raise ConfigError(f"waypoint_spacing_m must be positive, got {self.waypoint_spacing_m}")
 
 
 def patrol_loop(width: float, depth: float, inset: float, radius: float, spacing: float) -> np.ndarray:
@@ -91,7 +92,7 @@ def patrol_loop(width: float, depth: float, inset: float, radius: float, spacing
     """
     hx, hy = width / 2 - inset - radius, depth / 2 - inset - radius
     if hx < 0 or hy < 0:
-        raise ValueError(f"a {width} x {depth} m room is too small for a loop inset {inset} m with corner radius {radius} m")
+        raise ConfigError(f"a {width} x {depth} m room is too small for a loop inset {inset} m with corner radius {radius} m")
     # Pieces in order: (start point, direction) for straights, (arc centre, start angle) for arcs.
     straights = [((0.0, -hy - radius), (1, 0), hx), ((hx + radius, -hy), (0, 1), 2 * hy), ((hx, hy + radius), (-1, 0), 2 * hx),
                  ((-hx - radius, hy), (0, -1), 2 * hy), ((-hx, -hy - radius), (1, 0), hx)]
@@ -146,9 +147,8 @@ def generate_world(scene: str, seed: int, config: SceneConfig | None = None) -> 
     from shared.sim.layouts import LAYOUTS
 
     if scene not in SCENES:
-        raise ValueError(f"unknown scene {scene!r}; valid scenes: {', '.join(SCENES)}")
+        raise ConfigError(f"unknown scene {scene!r}; valid scenes: {', '.join(SCENES)}")
     config = config or SceneConfig()
-    config.validate()
     rng = np.random.default_rng([int(seed), SCENES.index(scene)])
     size = np.array([rng.uniform(*config.room_width_m), rng.uniform(*config.room_depth_m), rng.uniform(*config.room_height_m)])
     loop = patrol_loop(size[0], size[1], config.loop_inset_m, config.loop_corner_radius_m, config.waypoint_spacing_m)
@@ -156,7 +156,7 @@ def generate_world(scene: str, seed: int, config: SceneConfig | None = None) -> 
     _add_room(builder, rng)
     LAYOUTS[scene](builder, rng)
     if not config.min_objects <= builder.count() <= config.max_objects:
-        raise ValueError(
+        raise ConfigError(
             f"the {scene} layout with seed {seed} holds {builder.count()} objects, outside "
             f"[{config.min_objects}, {config.max_objects}]; widen the range or enlarge the room"
         )

@@ -33,6 +33,7 @@ from shared.sim.imu import (
     to_ch110_units,
 )
 from shared.sim.lio import LioConfig, OdometryStream, simulate_lio
+from shared.errors import ConfigError
 
 PAIRING_BOUND_S = 0.05
 """Colour and depth frames of one capture must be stamped within this of each other (RAG-3DSG's bound)."""
@@ -59,21 +60,17 @@ class CameraTimingConfig:
     """The camera's clock (stamps both colour and depth) and the USB delivery delay."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         require_range(owner, "rate_hz", self.rate_hz, 1.0, 90.0)
         require_finite(owner, "depth_offset_s", self.depth_offset_s)
         require_non_negative(owner, "depth_offset_jitter_s", self.depth_offset_jitter_s)
         worst_gap = abs(self.depth_offset_s) + 5 * self.depth_offset_jitter_s + 5 * self.clock.jitter_s
         if worst_gap >= PAIRING_BOUND_S:
-            raise ValueError(f"{owner}: depth_offset_s {self.depth_offset_s} with its jitter can separate colour and "
+            raise ConfigError(f"{owner}: depth_offset_s {self.depth_offset_s} with its jitter can separate colour and "
                              f"depth by {worst_gap:.3f} s, beyond the {PAIRING_BOUND_S} s pairing bound")
         require_range(owner, "dropped_fraction", self.dropped_fraction, 0.0, 0.9)
         if not isinstance(self.clock, ClockConfig):
-            raise ValueError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
-        self.clock.validate()
+            raise ConfigError(f"{owner}.clock must be a ClockConfig, got {type(self.clock).__name__}")
 
 
 @dataclass(eq=False)
@@ -99,7 +96,6 @@ class CameraTimes:
 
 def simulate_camera_times(config: CameraTimingConfig, duration_s: float, rng: np.random.Generator | int) -> CameraTimes:
     """Frame times k / rate_hz within [0, duration_s], stamped, delivered and thinned by drops."""
-    config.validate()
     duration_s = require_duration(duration_s)
     rng = as_generator(rng)
     t_color = sample_times_ns(config.rate_hz, duration_s)

@@ -29,6 +29,7 @@ from shared.se3 import Pose
 from shared.sim.checks import require_non_negative, require_positive
 from shared.sim.motion import (CirclePath, ConstantRate, LinePath, PlanarPath, PlannedTimeLaw, SplinePath, Sway, TimeLaw,
                                look_around_turns, loop_spline, plan_time_law, smoothstep)
+from shared.errors import ConfigError
 
 _E_Z = np.array([0.0, 0.0, 1.0])
 _TIME_TOLERANCE_S = 1e-6
@@ -79,9 +80,6 @@ class TrajectoryConfig:
     """Time the robot holds still at each turned heading, seconds."""
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
         owner = type(self).__name__
         for name in ("nominal_speed_mps", "max_speed_mps", "max_yaw_rate_radps", "max_acceleration_mps2",
                      "corner_radius_m", "weave_wavelength_m", "sway_roll_wavelength_m", "sway_pitch_wavelength_m"):
@@ -90,16 +88,16 @@ class TrajectoryConfig:
                      "look_around_every_m", "look_around_hold_s", "look_around_outward_deg"):
             require_non_negative(owner, name, getattr(self, name))
         if self.nominal_speed_mps > self.max_speed_mps:
-            raise ValueError(f"{owner}.nominal_speed_mps ({self.nominal_speed_mps}) exceeds max_speed_mps ({self.max_speed_mps})")
+            raise ConfigError(f"{owner}.nominal_speed_mps ({self.nominal_speed_mps}) exceeds max_speed_mps ({self.max_speed_mps})")
         require_positive(owner, "look_around_angle_deg", self.look_around_angle_deg)
         for name in ("look_around_angle_deg", "look_around_outward_deg"):
             if getattr(self, name) > 180:
-                raise ValueError(f"{owner}.{name} must be at most 180 degrees, got {getattr(self, name)!r}")
+                raise ConfigError(f"{owner}.{name} must be at most 180 degrees, got {getattr(self, name)!r}")
         if not 0.1 <= self.planning_margin <= 1.0:
-            raise ValueError(f"{owner}.planning_margin must be in [0.1, 1], got {self.planning_margin!r}")
+            raise ConfigError(f"{owner}.planning_margin must be in [0.1, 1], got {self.planning_margin!r}")
         for name in ("sway_roll_deg", "sway_pitch_deg"):
             if getattr(self, name) > 5:
-                raise ValueError(f"{owner}.{name} must be at most 5 degrees (a ground robot on a flat floor), "
+                raise ConfigError(f"{owner}.{name} must be at most 5 degrees (a ground robot on a flat floor), "
                                  f"got {getattr(self, name)!r}")
 
 
@@ -228,7 +226,6 @@ class Trajectory:
         config's limits, checked on a dense time grid over at least one lap.
         """
         config = config or TrajectoryConfig()
-        config.validate()
         require_positive("Trajectory.from_loop", "duration_s", duration_s)
         path = SplinePath(*loop_spline(loop_xy, config))
         sway = Sway(math.radians(config.sway_roll_deg), math.radians(config.sway_pitch_deg),
@@ -244,7 +241,7 @@ class Trajectory:
             if excess is None:
                 return cls(path, time_law, duration_s, sway, look_around, time_law.lap_s)
             margin *= 0.85
-        raise ValueError(f"could not plan the loop within the limits of {config} ({excess}); "
+        raise ConfigError(f"could not plan the loop within the limits of {config} ({excess}); "
                          "the loop probably has a corner too sharp for the yaw-rate or acceleration limit")
 
     # evaluation -----------------------------------------------------------------------

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Literal, Union
 
 import numpy as np
+from shared.errors import InputError
 
 WORLD_FORMAT_VERSION = 1
 """Bumped whenever world.json changes shape."""
@@ -167,7 +168,7 @@ class World:
     def from_dict(cls, data: dict) -> World:
         version = data.get("format_version")
         if version != WORLD_FORMAT_VERSION:
-            raise ValueError(
+            raise InputError(
                 f"world.json has format_version {version!r}; this build reads version {WORLD_FORMAT_VERSION}"
             )
         objects = [_object_from_dict(o) for o in data["objects"]]
@@ -188,7 +189,7 @@ class World:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path} is not valid JSON: {exc}") from exc
+            raise InputError(f"{path} is not valid JSON: {exc}") from exc
         return cls.from_dict(data)
 
 
@@ -200,7 +201,7 @@ def _object_from_dict(data: dict) -> WorldObject:
     for part in data.get("parts", []):
         kind = part.get("kind")
         if kind not in _PART_TYPES:
-            raise ValueError(f"object {data.get('id')}: unknown part kind {kind!r}")
+            raise InputError(f"object {data.get('id')}: unknown part kind {kind!r}")
         parts.append(_PART_TYPES[kind](**part))
     fields = {k: v for k, v in data.items() if k not in ("parts", "appearance")}
     return WorldObject(**fields, parts=parts, appearance=Appearance(**data["appearance"]))

@@ -22,6 +22,7 @@ from backend.ingest.converters.writer import (
     DatasetIndex,
     write_capture,
 )
+
 from shared.errors import ConfigError
 
 

@@ -43,8 +43,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from backend.geometry import largest_level_plane
-from shared.errors import ConfigError, InputError
 from shared.se3 import Pose
+from shared.errors import ConfigError, InputError
 
 UP_CHOICES = ("auto", "trajectory", "keep", "+x", "-x", "+y", "-y", "+z", "-z")
 """Values of `ConvertConfig.up`."""

@@ -27,6 +27,7 @@ from backend.ingest.converters.writer import (
     pose_from_matrix,
     require_dir,
 )
+
 from shared.errors import InputError
 
 NAME = "replica"

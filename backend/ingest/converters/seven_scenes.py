@@ -29,6 +29,7 @@ from backend.ingest.converters.writer import (
     read_matrix,
     require_dir,
 )
+
 from shared.errors import InputError
 
 NAME = "7scenes"

@@ -34,8 +34,8 @@ from backend.ingest.converters.writer import (
     require_dir,
 )
 from shared.camera import CameraIntrinsics
-from shared.errors import InputError
 from shared.se3 import Pose
+from shared.errors import InputError
 
 NAME = "tum"
 DEPTH_SCALE = 5000.0

@@ -32,8 +32,8 @@ from shared import frames as frame_names
 from shared import messages, topics
 from backend.ingest.converters.registration import DepthToColor
 from shared.camera import CameraIntrinsics
-from shared.errors import ConfigError, InputError
 from shared.se3 import Pose
+from shared.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
 

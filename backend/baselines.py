@@ -24,7 +24,9 @@ from backend.graph.scene_graph import SceneGraph
 from backend.mapping.objects import MapObject
 from backend.pipeline import BuildConfig, build_map, run_semantics
 from backend.semantics.stage import MODES
+from backend.simulated.configs import SimulatedVlmConfig
 from backend.simulated.truth import SimulationTruth
+from shared.errors import InputError
 
 
 @dataclass
@@ -44,7 +46,7 @@ def conceptgraphs_style(config: BuildConfig, out: Path) -> BaselineRun:
     config.viz.enabled = False
     mapped = build_map(config)
     if mapped.simulation is None:
-        raise ValueError(f"{config.capture} has no synthetic world beside it: baselines are scored against ground truth")
+        raise InputError(f"{config.capture} has no synthetic world beside it: baselines are scored against ground truth")
     semantics, edges, _, _ = run_semantics(mapped.objects, config, mapped.simulation)
     graph = assemble_graph(mapped.objects, semantics, edges, {})
     return BaselineRun(graph, evaluate_graph(graph, mapped.objects, mapped.simulation), len(mapped.objects))
@@ -59,7 +61,7 @@ def score_semantics_modes(objects: Sequence[MapObject], truth: SimulationTruth, 
     labelled once."""
     base = copy.deepcopy(config) if config is not None else BuildConfig()
     if config is None:
-        base.providers.vlm = "simulated"
+        base.providers.vlm = SimulatedVlmConfig()
     truth.objects_mapped(objects)
     scores = {}
     for mode in modes:

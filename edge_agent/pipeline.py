@@ -260,10 +260,9 @@ class EdgePipeline:
         self._image_latency_ns.append(wall_clock_ns() - stamp)
         self._write(None, topics.CAMERA_INFO, messages.camera_info(stamp, frames.CAMERA_OPTICAL, frame.intrinsics),
                     frame.host_receive_ns, stamp)
-        if frame.ground_truth_instance is not None:  # captures of the synthetic world carry their ground truth
-            self._write(None, topics.SIM_INSTANCE,
-                        messages.depth_image_16uc1(stamp, frames.CAMERA_OPTICAL, frame.ground_truth_instance),
-                        frame.host_receive_ns, stamp)
+        for source in self.sources:  # e.g. the synthetic world's ground truth, beside the frame
+            for topic, message in source.frame_companions(frame, stamp):
+                self._write(None, topic, message, frame.host_receive_ns, stamp)
         self.pairer.push(frame)
         self.poser.submit(stamp)
 

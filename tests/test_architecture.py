@@ -73,11 +73,12 @@ def test_the_shared_types_import_nothing_from_the_backend():
 
 
 # ground truth off the production path ---------------------------------------------------------
-SIMULATION_AND_EVALUATION = ("shared/sim/", "backend/simulated/", "backend/eval/")
+SIMULATION_AND_EVALUATION = ("shared/sim/", "backend/simulated/", "backend/eval/", "edge_agent/sensors/sim.py")
 """Where the synthetic world's ground truth may be read: the world itself, its side channel and
-simulated providers, and evaluation."""
-SIMULATION_ENTRY_POINTS = {"backend/demo.py", "backend/cli.py"}
-"""`rag3dsg demo` and `rag3dsg sim` render the synthetic world (they run it, the pipeline does not see it)."""
+simulated providers, evaluation, and the robot side's simulated devices."""
+SIMULATION_ENTRY_POINTS = {"backend/demo.py", "backend/cli.py", "edge_agent/run.py", "edge_agent/config.py"}
+"""`rag3dsg demo`, `rag3dsg sim` and `edge-agent run --sim SCENE` run the synthetic world (the
+pipelines do not see it; edge_agent/config.py checks SCENE against the scene names)."""
 GROUND_TRUTH_WORDS = re.compile(r"\b(gt_votes|point_labels|seen_pixels\w*|ground_truth_instance|majority_instance)\b"
                                 r"|\.instance\b|\bWorld\b")
 """Names the ground truth used to travel under through the production types."""
@@ -103,9 +104,9 @@ def ground_truth_leaks(paths: list[Path]) -> list[str]:
 def test_no_ground_truth_outside_simulation_and_evaluation():
     """Production types carry no ground truth: the synthetic world plugs in beside the pipeline
     (backend/simulated/truth.py, keyed by frame stamp and object id)."""
-    paths = sorted(p for package in ("backend", "shared") for p in (REPO / package).rglob("*.py"))
+    paths = sorted(p for package in ("backend", "shared", "edge_agent") for p in (REPO / package).rglob("*.py"))
     problems = ground_truth_leaks(paths)
-    assert not problems, "ground truth outside shared/sim, backend/simulated and backend/eval:\n" + "\n".join(problems)
+    assert not problems, "ground truth outside simulation and evaluation:\n" + "\n".join(problems)
 
 
 def test_the_ground_truth_rule_finds_a_leak(tmp_path):

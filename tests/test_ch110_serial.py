@@ -102,6 +102,20 @@ def fast_config(link: Path, **overrides) -> Ch110Config:
     return Ch110Config(**values)
 
 
+def started_driver(link: Path) -> tuple[PtyDevice, Collector, Ch110Imu]:
+    """A pseudo-terminal device on `link` and a driver reading it into a Collector, connected."""
+    device = PtyDevice(link)
+    collector = Collector()
+    driver = Ch110Imu(fast_config(link))
+    driver.start(collector)
+    try:
+        wait_until(lambda: driver.stats.connected, 2.0, "the driver to open the port")
+    except BaseException:
+        driver.stop()
+        raise
+    return device, collector, driver
+
+
 def test_stream_with_corruption_and_unplug_arrives_in_order_in_si_units(link):
     count, unplug_at = 480, 240
     record = simulated_record(count, seed=21, rate_hz=RATE_HZ)
@@ -117,12 +131,8 @@ def test_stream_with_corruption_and_unplug_arrives_in_order_in_si_units(link):
         frames[i] = bytes(damaged)
     intact = [i for i in range(count) if i not in corrupted]
 
-    device = PtyDevice(link)
-    collector = Collector()
-    driver = Ch110Imu(fast_config(link))
+    device, collector, driver = started_driver(link)
     try:
-        driver.start(collector)
-        wait_until(lambda: driver.stats.connected, 2.0, "the driver to open the port")
         write_paced(device, frames[:unplug_at], RATE_HZ)
         first_half = sum(1 for i in intact if i < unplug_at)
         wait_until(lambda: collector.count() == first_half, 2.0, "the frames written before the unplug")
@@ -260,12 +270,8 @@ def test_a_crc_valid_frame_with_a_zero_quaternion_or_a_nan_is_dropped_and_counte
     packets = [as_float32(p) for p in packets_from_record(simulated_record(6))]
     bad = [replace(packets[1], quat_wxyz=(0.0, 0.0, 0.0, 0.0)), replace(packets[3], acc_g=(float("nan"), 0.0, 1.0))]
     stream = [packets[0], bad[0], packets[2], bad[1], packets[4], packets[5]]
-    device = PtyDevice(link)
-    collector = Collector()
-    driver = Ch110Imu(fast_config(link))
+    device, collector, driver = started_driver(link)
     try:
-        driver.start(collector)
-        wait_until(lambda: driver.stats.connected, 2.0, "the driver to open the port")
         device.write(b"".join(encode_frame(p) for p in stream))
         wait_until(lambda: collector.count() == 4, 2.0, "the four good samples")
         time.sleep(0.1)

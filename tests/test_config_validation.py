@@ -11,24 +11,9 @@ from tests.test_config_docs import config_classes
 
 from shared.errors import ConfigError, UserError
 
-# Configs whose files belong to work in progress elsewhere and that still have a validate()
-# (issue 15, point 5). The list may only shrink: a config converted to __post_init__ leaves it.
-NOT_YET_CONVERTED = {
-    "backend.ingest.capture_reader.CaptureReaderConfig",
-    "backend.semantics.reshot_views.ReshotConfig",
-    "shared.sim.clocks.ClockConfig",
-    "shared.sim.imu.ImuConfig",
-    "shared.sim.lio.LioConfig",
-    "shared.sim.pipeline.SimConfig",
-    "shared.sim.scenes.SceneConfig",
-    "shared.sim.sensors.CameraTimingConfig",
-    "shared.sim.trajectory.TrajectoryConfig",
-}
-
-
-def test_no_config_has_a_validate_method_outside_the_known_list():
-    with_validate = {f"{cls.__module__}.{cls.__name__}" for cls in config_classes() if hasattr(cls, "validate")}
-    assert with_validate <= NOT_YET_CONVERTED, sorted(with_validate - NOT_YET_CONVERTED)
+def test_no_config_has_a_validate_method():
+    with_validate = sorted(f"{cls.__module__}.{cls.__name__}" for cls in config_classes() if hasattr(cls, "validate"))
+    assert with_validate == [], with_validate
 
 
 def _cases():

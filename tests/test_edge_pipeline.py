@@ -17,7 +17,7 @@ from edge_agent.cli import main as edge_agent
 from edge_agent.run import run_agent
 from shared import messages
 from shared.sim.clocks import ClockConfig
-from shared.sim.lio import LioConfig as SimLioConfig
+from shared.sim.lio import SimulatedLioConfig as SimLioConfig
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.sim.recording import SimRecording
 from tests.sim_util import replay_agent_config

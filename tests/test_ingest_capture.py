@@ -22,7 +22,7 @@ from shared import messages, topics
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
 from shared.sim.clocks import ClockConfig
-from shared.sim.lio import LioConfig as SimLioConfig
+from shared.sim.lio import SimulatedLioConfig as SimLioConfig
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.sim.recording import SimRecording
 from tests.mcap_util import record_capture

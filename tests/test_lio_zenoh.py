@@ -10,7 +10,7 @@ import pytest
 from edge_agent.sensors.base import OdometrySample
 from edge_agent.sensors.lio import LioConfig, ZenohLioOdometry, odometry_cdr
 from shared.frames import Extrinsics
-from shared.sim.lio import LioConfig as SimLioConfig
+from shared.sim.lio import SimulatedLioConfig as SimLioConfig
 from shared.sim.lio import simulate_lio
 from shared.sim.trajectory import Trajectory
 from shared.zenoh_session import open_session

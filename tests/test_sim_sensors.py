@@ -15,7 +15,7 @@ from shared.sim.sensors import (
     CameraTimingConfig,
     ClockConfig,
     ImuConfig,
-    LioConfig,
+    SimulatedLioConfig,
     device_stamps_ns,
     from_ch110_units,
     host_receive_ns,
@@ -40,12 +40,12 @@ def noiseless_imu(**overrides) -> ImuConfig:
     return ImuConfig(**values)
 
 
-def exact_lio(**overrides) -> LioConfig:
+def exact_lio(**overrides) -> SimulatedLioConfig:
     values = dict(translation_drift_m_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_rad=0.0,
                   position_noise_m=0.0, rotation_noise_rad=0.0, velocity_noise_mps=0.0,
                   angular_velocity_noise_radps=0.0)
     values.update(overrides)
-    return LioConfig(**values)
+    return SimulatedLioConfig(**values)
 
 
 @pytest.fixture(scope="module")
@@ -293,7 +293,7 @@ def test_dropped_frames_leave_gaps_in_the_frame_numbers():
 def test_same_seed_gives_identical_streams_and_another_seed_does_not(patrol):
     def streams(seed):
         return (simulate_imu(patrol, EXTRINSICS, ImuConfig(), 5.0, seed),
-                simulate_lio(patrol, EXTRINSICS, LioConfig(), 5.0, np.random.default_rng(seed)),
+                simulate_lio(patrol, EXTRINSICS, SimulatedLioConfig(), 5.0, np.random.default_rng(seed)),
                 simulate_camera_times(CameraTimingConfig(dropped_fraction=0.1), 5.0, seed))
     a, b, c = streams(3), streams(3), streams(4)
     for x, y, z in zip(a, b, c):
@@ -307,8 +307,8 @@ def test_same_seed_gives_identical_streams_and_another_seed_does_not(patrol):
     (lambda: ImuConfig(rate_hz=100.0), "rate_hz"),
     (lambda: ImuConfig(gyro_noise_density=-1.0), "gyro_noise_density"),
     (lambda: ImuConfig(accel_bias_initial=[0.0, 0.0]), "accel_bias_initial"),
-    (lambda: LioConfig(translation_drift_m_per_sqrt_m=-0.1), "translation_drift_m_per_sqrt_m"),
-    (lambda: LioConfig(rate_hz=0.0), "rate_hz"),
+    (lambda: SimulatedLioConfig(translation_drift_m_per_sqrt_m=-0.1), "translation_drift_m_per_sqrt_m"),
+    (lambda: SimulatedLioConfig(rate_hz=0.0), "rate_hz"),
     (lambda: ClockConfig(jitter_s=-1e-3), "jitter_s"),
     (lambda: ClockConfig(drift_ppm=float("inf")), "drift_ppm"),
     (lambda: CameraTimingConfig(dropped_fraction=1.5), "dropped_fraction"),

@@ -140,6 +140,12 @@ def consume(source: ZenohLiveSource, into: list) -> threading.Thread:
     return thread
 
 
+def finished(source, thread):
+    """The stream's stats once the consumer thread has read it to its end (at most 30 s)."""
+    thread.join(30)
+    return source.snapshot()
+
+
 def assert_frames_equal(live, offline) -> None:
     assert len(live) == len(offline) > 0
     for a, b in zip(live, offline):
@@ -281,8 +287,7 @@ def test_a_link_cut_mid_capture_is_caught_up_by_backfill_and_presence_is_seen_go
         agent.wait_for_subscriber()
         agent.publish(range(2 * n // 3, n))
         agent.end()
-        thread.join(30)
-        stats = source.snapshot()
+        stats = finished(source, thread)
     finally:
         source.close()
         agent.close()
@@ -304,8 +309,7 @@ def test_client_mode_through_a_router(sim_capture):
         thread = consume(source, got)
         agent.publish(range(n), skip=set(range(5, n, 7)))
         agent.end()
-        thread.join(30)
-        stats = source.snapshot()
+        stats = finished(source, thread)
     finally:
         source.close()
         agent.close()
@@ -415,8 +419,7 @@ def test_a_restarted_agents_new_capture_is_never_mixed_into_the_followed_one(sim
         agent.session.put(end_of_capture_key(ROBOT), CaptureEnd(n // 4, 7).to_bytes())
         agent.publish(range(n // 2, n))
         agent.end()
-        thread.join(30)
-        stats = source.snapshot()
+        stats = finished(source, thread)
     finally:
         source.close()
         agent.close()

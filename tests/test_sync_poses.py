@@ -16,7 +16,7 @@ from shared.frames import Extrinsics, MountPose
 from shared.se3 import Pose
 from shared.sim.clocks import ClockConfig, sample_times_ns
 from shared.sim.imu import ImuConfig, ImuStream, simulate_imu
-from shared.sim.lio import LioConfig, OdometryStream, simulate_lio
+from shared.sim.lio import SimulatedLioConfig, OdometryStream, simulate_lio
 from shared.sim.scenes import generate_world
 from shared.sim.trajectory import Trajectory
 
@@ -62,7 +62,7 @@ def run(poser: CameraPoser, odometry, imu, frame_stamps, frame_latency_ns=30 * M
 
 
 def perfect_lio(trajectory: Trajectory, duration_s: float) -> OdometryStream:
-    config = LioConfig(translation_drift_m_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_rad=0.0,
+    config = SimulatedLioConfig(translation_drift_m_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_m=0.0, yaw_drift_rad_per_sqrt_rad=0.0,
                        position_noise_m=0.0, rotation_noise_rad=0.0, velocity_noise_mps=0.0,
                        angular_velocity_noise_radps=0.0, clock=ClockConfig(latency_s=0.04, latency_jitter_s=0.02))
     return simulate_lio(trajectory, EXTRINSICS, config, duration_s, rng=1)

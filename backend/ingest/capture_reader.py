@@ -15,7 +15,7 @@ memory:
   handed to the caller just before the frame (a simulation's ground truth travels this way,
   beside the frames, never inside them).
 
-Pairing is the agent's own (shared.pairing, which edge_agent.sync.pairing applies live): pairs
+Pairing is the agent's own (shared.stamp_pairer, which edge_agent.sync.pairing applies live): pairs
 are taken nearest stamps first, a depth frame serves one colour frame, and a pair is committed
 once no later message could beat it, so a capture's frames are paired as the robot paired them.
 
@@ -39,7 +39,7 @@ from backend.ingest.posed_frame import PosedFrame
 from backend.ingest.sources import McapSource, MessageSource
 from shared import messages
 from shared.camera import CameraIntrinsics
-from shared.pairing import StampPairer
+from shared.stamp_pairer import StampPairer
 from shared.se3 import Pose
 from shared.timeutil import seconds_to_ns
 from shared.topics import (

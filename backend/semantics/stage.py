@@ -55,7 +55,6 @@ from backend.semantics.uncertainty import (
     estimate_reliability,
     passive_majority_caption,
 )
-
 from shared.errors import ConfigError
 
 Mode = Literal["full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty"]

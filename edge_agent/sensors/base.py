@@ -21,12 +21,13 @@ from __future__ import annotations
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 import numpy as np
 
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
+from shared.topics import Topic
 
 
 @dataclass
@@ -41,8 +42,6 @@ class ColorFrame:
     rgb: np.ndarray
     """H x W x 3 uint8, RGB order."""
     intrinsics: CameraIntrinsics
-    ground_truth_instance: Optional[np.ndarray] = None
-    """Simulation only: H x W uint16 instance ids of the synthetic world, recorded on /sim/instance."""
 
 
 @dataclass
@@ -132,3 +131,9 @@ class SensorSource(ABC):
     def finished(self) -> bool:
         """True when a finite source (playback, simulation) has delivered everything."""
         return False
+
+    def frame_companions(self, frame: ColorFrame, stamp_ns: int) -> list[tuple[Topic, Any]]:
+        """Messages this source records beside a colour frame it produced, stamped `stamp_ns` (the
+        frame's capture stamp on the host clock): (topic, message) pairs. None for a real device;
+        the synthetic world's camera hands over its ground truth this way, beside the frame."""
+        return []

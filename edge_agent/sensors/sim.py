@@ -21,14 +21,24 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 
 from edge_agent.sensors.base import ColorFrame, DepthFrame, ImuSample, OdometrySample, SampleCallback, SensorSource
+from shared import frames as frame_names
+from shared import messages
 from shared.se3 import Pose
 from shared.sim.recording import SimRecording
 from shared.timeutil import wall_clock_ns
+from shared.topics import SIM_INSTANCE, Topic
+
+
+_GROUND_TRUTH_HELD = 256
+"""Instance images held for colour frames not yet recorded (the agent's queues hold fewer)."""
 
 
 @dataclass
@@ -91,6 +101,7 @@ class SimulatedSensors(SensorSource):
         self.imu_times, self.imu_values = self.recording.imu()
         self.lio_times, self.lio_values = self.recording.lio()
         self._images = {f.index: self._load(f) for f in self.frames} if config.preload_images else None
+        self._ground_truth: OrderedDict[int, np.ndarray] = OrderedDict()  # frame number -> instance image, until recorded
         self.stats_by_stream = {"camera": 0, "imu": 0, "lio": 0}
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
@@ -110,13 +121,25 @@ class SimulatedSensors(SensorSource):
     def _camera(self, i: int) -> list:
         frame = self.frames[i]
         rgb, depth, instance = self._images[frame.index] if self._images is not None else self._load(frame)
+        if instance is not None:
+            self._ground_truth[frame.index] = instance
+            while len(self._ground_truth) > _GROUND_TRUTH_HELD:  # frames a full queue dropped never ask
+                self._ground_truth.popitem(last=False)
         received = self.clock.host_ns(frame.host_receive_ns)
         color_stamp = self.clock.host_ns(frame.color_stamp_ns)
         depth_stamp = self.clock.host_ns(frame.depth_stamp_ns)
         return [
-            ColorFrame(color_stamp, received, color_stamp, frame.index, rgb, self.intrinsics, ground_truth_instance=instance),
+            ColorFrame(color_stamp, received, color_stamp, frame.index, rgb, self.intrinsics),
             DepthFrame(depth_stamp, received, depth_stamp, frame.index, depth),
         ]
+
+    def frame_companions(self, frame: ColorFrame, stamp_ns: int) -> list[tuple[Topic, Any]]:
+        """The synthetic world's instance image of a colour frame this replay produced, recorded
+        on /sim/instance at the frame's stamp (the backend's simulation side channel reads it)."""
+        instance = self._ground_truth.pop(frame.frame_number, None)
+        if instance is None:
+            return []
+        return [(SIM_INSTANCE, messages.depth_image_16uc1(stamp_ns, frame_names.CAMERA_OPTICAL, instance))]
 
     def _imu(self, i: int) -> list:
         _, device, host = (int(x) for x in self.imu_times[i])

@@ -1,6 +1,6 @@
 """Pair colour and depth frames by capture stamp, in whatever order they arrive.
 
-The rule is shared.pairing's (the backend's capture reader applies the same one to a recorded
+The rule is shared.stamp_pairer's (the backend's capture reader applies the same one to a recorded
 capture): nearest stamps first, a pair committed once no later arrival could beat it, frames
 that can no longer find a partner dropped and counted. Dropping here only means "not paired":
 the recorder writes every colour and depth frame it gets on its own topic.
@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edge_agent.sensors.base import ColorFrame, DepthFrame
-from shared.pairing import StampPairCounts, StampPairer
+from shared.stamp_pairer import StampPairCounts, StampPairer
 from shared.timeutil import seconds_to_ns
 from shared.errors import ConfigError
 

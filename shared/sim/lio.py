@@ -38,7 +38,7 @@ def _default_lidar_clock() -> ClockConfig:
 
 
 @dataclass
-class LioConfig:
+class SimulatedLioConfig:
     """FAST-LIO2-like odometry: rate, drift, noise and the LiDAR's clock."""
 
     rate_hz: float = 10.0
@@ -117,7 +117,7 @@ class OdometryStream:
         return [Pose.from_xyzw(p, q) for p, q in zip(self.true_position, self.true_orientation_xyzw)]
 
 
-def simulate_lio(trajectory: Trajectory, extrinsics: Extrinsics, config: LioConfig, duration_s: float,
+def simulate_lio(trajectory: Trajectory, extrinsics: Extrinsics, config: SimulatedLioConfig, duration_s: float,
                  rng: np.random.Generator | int) -> OdometryStream:
     """Odometry at every scan end k / rate_hz (k >= 1) within [0, duration_s]."""
     duration_s = require_duration(duration_s)
@@ -164,7 +164,7 @@ def simulate_lio(trajectory: Trajectory, extrinsics: Extrinsics, config: LioConf
 
 
 def _drift(rotation: Rotation, position: np.ndarray, unit_dp: np.ndarray, unit_dyaw: np.ndarray,
-           config: LioConfig) -> tuple[Rotation, np.ndarray]:
+           config: SimulatedLioConfig) -> tuple[Rotation, np.ndarray]:
     """Chain the true per-scan motions, each followed by a distance-scaled error (see module doc)."""
     true = np.tile(np.eye(4), (len(position) + 1, 1, 1))  # index 0: camera_init itself
     true[1:, :3, :3] = rotation.as_matrix()

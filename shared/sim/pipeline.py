@@ -30,7 +30,7 @@ from shared.sim.scenes import SCENES, SceneConfig, generate_world
 from shared.sim.sensors import (
     CameraTimingConfig,
     ImuConfig,
-    LioConfig,
+    SimulatedLioConfig,
     simulate_camera_times,
     simulate_imu,
     simulate_lio,
@@ -73,7 +73,7 @@ class SimConfig:
     """Camera frame rate and clock."""
     imu: ImuConfig = field(default_factory=ImuConfig)
     """IMU rate, noise, biases and clock."""
-    lio: LioConfig = field(default_factory=LioConfig)
+    lio: SimulatedLioConfig = field(default_factory=SimulatedLioConfig)
     """LIO odometry rate, drift, noise and clock."""
 
     def __post_init__(self) -> None:

@@ -2,7 +2,7 @@
 the camera's frame timing (the images themselves come from shared.sim.render).
 
     imu    = simulate_imu(trajectory, extrinsics, ImuConfig(), duration_s, rng)
-    lio    = simulate_lio(trajectory, extrinsics, LioConfig(), duration_s, rng)
+    lio    = simulate_lio(trajectory, extrinsics, SimulatedLioConfig(), duration_s, rng)
     frames = simulate_camera_times(CameraTimingConfig(), duration_s, rng)
 
 Each stream has its own clock (ClockConfig); true time is the host's clock from the run's start.
@@ -32,7 +32,7 @@ from shared.sim.imu import (
     simulate_imu,
     to_ch110_units,
 )
-from shared.sim.lio import LioConfig, OdometryStream, simulate_lio
+from shared.sim.lio import SimulatedLioConfig, OdometryStream, simulate_lio
 from shared.errors import ConfigError
 
 PAIRING_BOUND_S = 0.05
@@ -126,7 +126,7 @@ __all__ = [
     "ImuConfig",
     "ImuReadings",
     "ImuStream",
-    "LioConfig",
+    "SimulatedLioConfig",
     "OdometryStream",
     "device_stamps_ns",
     "from_ch110_units",

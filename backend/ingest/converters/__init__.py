@@ -22,7 +22,6 @@ from backend.ingest.converters.writer import (
     DatasetIndex,
     write_capture,
 )
-
 from shared.errors import ConfigError
 
 

@@ -17,17 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.ingest.converters.writer import (
-    ConvertConfig,
-    DatasetFrame,
-    DatasetIndex,
-    camera_matrix,
-    image_size,
-    intrinsics_from_matrix,
-    pose_from_matrix,
-    require_dir,
-)
-
+from backend.ingest.converters.writer import (ConvertConfig, DatasetFrame, DatasetIndex, camera_matrix, image_size,
+    intrinsics_from_matrix, pose_from_matrix, require_dir)
 from shared.errors import InputError
 
 NAME = "replica"

@@ -21,18 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.ingest.converters.writer import (
-    ConvertConfig,
-    DatasetFrame,
-    DatasetIndex,
-    camera_matrix,
-    image_size,
-    intrinsics_from_matrix,
-    pose_from_matrix,
-    read_matrix,
-    require_dir,
-)
-
+from backend.ingest.converters.writer import (ConvertConfig, DatasetIndex, camera_matrix, frames_with_pose_files,
+    image_size, intrinsics_from_matrix, read_matrix, require_dir)
 from shared.errors import InputError
 
 NAME = "scannet"
@@ -57,19 +47,8 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     numbered = sorted((int(p.stem), p) for p in (src / "color").glob("*.jpg") if p.stem.isdigit())
     if not numbered:
         raise InputError(f"{src / 'color'} holds no N.jpg files: not a ScanNet SensReader export")
-    frames: list[DatasetFrame] = []
-    skipped: dict[str, int] = {}
-    for number, color in numbered:
-        depth, pose_file = src / "depth" / f"{number}.png", src / "pose" / f"{number}.txt"
-        if not depth.is_file() or not pose_file.is_file():
-            reason = "missing_depth" if not depth.is_file() else "missing_pose"
-            skipped[reason] = skipped.get(reason, 0) + 1
-            continue
-        pose = pose_from_matrix(read_matrix(pose_file, (4, 4)), str(pose_file))
-        if pose is None:
-            skipped["invalid_pose"] = skipped.get("invalid_pose", 0) + 1
-            continue
-        frames.append(DatasetFrame(config.stamp_of_index(number), color, depth, pose))
+    frames, skipped = frames_with_pose_files(
+        numbered, lambda number, _: (src / "depth" / f"{number}.png", src / "pose" / f"{number}.txt"), config)
     color_size = image_size(numbered[0][1])
     first_depth = next((src / "depth" / f"{n}.png" for n, _ in numbered if (src / "depth" / f"{n}.png").is_file()), None)
     if first_depth is None:

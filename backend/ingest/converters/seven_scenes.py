@@ -18,18 +18,8 @@ import re
 from pathlib import Path
 
 from backend.ingest.converters.registration import SEVEN_SCENES_KINECT
-from backend.ingest.converters.writer import (
-    ConvertConfig,
-    DatasetFrame,
-    DatasetIndex,
-    camera_matrix,
-    image_size,
-    intrinsics_from_matrix,
-    pose_from_matrix,
-    read_matrix,
-    require_dir,
-)
-
+from backend.ingest.converters.writer import (ConvertConfig, DatasetIndex, camera_matrix, frames_with_pose_files,
+    image_size, intrinsics_from_matrix, read_matrix, require_dir)
 from shared.errors import InputError
 
 NAME = "7scenes"
@@ -47,20 +37,11 @@ def read_index(src: Path, config: ConvertConfig) -> DatasetIndex:
     intrinsics_file = src / "camera-intrinsics.txt"
     if not intrinsics_file.is_file() and config.intrinsics is None:
         raise FileNotFoundError(f"{intrinsics_file} is missing (or pass ConvertConfig.intrinsics = (fx, fy, cx, cy))")
-    frames: list[DatasetFrame] = []
-    skipped: dict[str, int] = {}
-    for number, color in numbered:
+    def files_of(number: int, color: Path) -> tuple[Path, Path]:
         stem = color.name.split(".")[0]
-        depth, pose_file = src / f"{stem}.depth.png", src / f"{stem}.pose.txt"
-        if not depth.is_file() or not pose_file.is_file():
-            reason = "missing_depth" if not depth.is_file() else "missing_pose"
-            skipped[reason] = skipped.get(reason, 0) + 1
-            continue
-        pose = pose_from_matrix(read_matrix(pose_file, (4, 4)), str(pose_file))
-        if pose is None:
-            skipped["invalid_pose"] = skipped.get("invalid_pose", 0) + 1
-            continue
-        frames.append(DatasetFrame(config.stamp_of_index(number), color, depth, pose))
+        return src / f"{stem}.depth.png", src / f"{stem}.pose.txt"
+
+    frames, skipped = frames_with_pose_files(numbered, files_of, config)
     width, height = image_size(numbered[0][1])
     k = camera_matrix(config, read_matrix(intrinsics_file, (3, 3)) if intrinsics_file.is_file() else None)
     intrinsics = intrinsics_from_matrix(k, width, height)

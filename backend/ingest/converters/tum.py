@@ -24,15 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.ingest.converters.writer import (
-    ConvertConfig,
-    DatasetFrame,
-    DatasetIndex,
-    camera_matrix,
-    image_size,
-    intrinsics_from_matrix,
-    require_dir,
-)
+from backend.ingest.converters.writer import (ConvertConfig, DatasetFrame, DatasetIndex, camera_matrix, image_size,
+    intrinsics_from_matrix, require_dir)
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
 from shared.errors import InputError

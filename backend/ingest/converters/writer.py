@@ -21,6 +21,7 @@ import logging
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -191,6 +192,27 @@ def pose_from_matrix(matrix: np.ndarray, where: str) -> Pose | None:
     if abs(np.linalg.det(rotation) - 1.0) > 1e-3 or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-3):
         raise InputError(f"{where}: the rotation part of the pose is not a rotation (det {np.linalg.det(rotation):.6f})")
     return Pose.from_matrix(matrix)
+
+
+def frames_with_pose_files(numbered: list[tuple[int, Path]], files_of: Callable[[int, Path], tuple[Path, Path]],
+                           config: ConvertConfig) -> tuple[list[DatasetFrame], dict[str, int]]:
+    """Frames of a dataset that keeps one depth image and one 4x4 camera-to-world pose file per
+    colour frame; `files_of(number, colour file)` names them. Frames missing either, or whose pose
+    is invalid (inf/nan), are skipped and counted by reason."""
+    frames: list[DatasetFrame] = []
+    skipped: dict[str, int] = {}
+    for number, color in numbered:
+        depth, pose_file = files_of(number, color)
+        if not depth.is_file() or not pose_file.is_file():
+            reason = "missing_depth" if not depth.is_file() else "missing_pose"
+            skipped[reason] = skipped.get(reason, 0) + 1
+            continue
+        pose = pose_from_matrix(read_matrix(pose_file, (4, 4)), str(pose_file))
+        if pose is None:
+            skipped["invalid_pose"] = skipped.get("invalid_pose", 0) + 1
+            continue
+        frames.append(DatasetFrame(config.stamp_of_index(number), color, depth, pose))
+    return frames, skipped
 
 
 def intrinsics_from_matrix(k: np.ndarray, width: int, height: int) -> CameraIntrinsics:

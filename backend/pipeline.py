@@ -140,16 +140,17 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         t0 = time.perf_counter()
         detections = segmenter.segment(frame)
         embedder.embed(frame, detections)
-        if simulation is not None:
-            simulation.frame_segmented(frame, detections, config.local.min_depth_m, config.local.max_depth_m)
         t1 = time.perf_counter()
+        if simulation is not None:  # evaluation's bookkeeping, outside the stage timings
+            simulation.frame_segmented(frame, detections, config.local.min_depth_m, config.local.max_depth_m)
+        t1_local = time.perf_counter()
         local_objects = extract_local_objects(frame, detections, config.local, sample, skipped)
         t2 = time.perf_counter()
         object_map.integrate(local_objects, frame.index)
         maintainer.after_frame(object_map)
         t3 = time.perf_counter()
         seconds["perception"] += t1 - t0
-        seconds["local extraction"] += t2 - t1
+        seconds["local extraction"] += t2 - t1_local
         seconds["fusion"] += t3 - t2
         if viz is not None:
             viz.log_frame(frame, detections)

@@ -58,60 +58,52 @@ def _dataclass_of(annotation: Any) -> type | None:
     return None
 
 
-def count_flags(cls: type) -> int:
-    """Flags under a config class, nested groups included (a provider union counts its default's)."""
-    hints = typing.get_type_hints(cls)
+def _fields(value: Any) -> list[tuple[dataclasses.Field, Any, Any]]:
+    """(field, annotation, current value) of a config instance's init fields."""
+    hints = typing.get_type_hints(type(value))
+    return [(f, hints[f.name], getattr(value, f.name)) for f in dataclasses.fields(value) if f.init]
+
+
+def count_flags(value: Any) -> int:
+    """Flags under a config instance, nested groups included (a provider role counts its current provider's)."""
     total = 0
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        annotation = hints[f.name]
-        nested = _dataclass_of(annotation)
-        if nested is not None:
-            total += count_flags(nested)
-        elif _choices(annotation) is not None:
-            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-            total += count_flags(type(default))
+    for _, annotation, current in _fields(value):
+        if _choices(annotation) is not None or _dataclass_of(annotation) is not None:
+            total += count_flags(current)
         else:
             total += 1
     return total
 
 
-def _walk(cls: type, value: Any, prefix: str, flags: list, groups: list, choices: list, depth: int) -> None:
-    hints = typing.get_type_hints(cls)
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
+def _has_choices(value: Any) -> bool:
+    return any(_choices(a) is not None or (_dataclass_of(a) is not None and _has_choices(c)) for _, a, c in _fields(value))
+
+
+def _walk(value: Any, prefix: str, groups: list, choices: list) -> None:
+    """Provider roles and setting groups under `value` (a nested config) at dotted `prefix`."""
+    docs = field_docs(type(value))
+    own = 0
+    for f, annotation, current in _fields(value):
         name = f"{prefix}{f.name}"
-        annotation = hints[f.name]
-        current = getattr(value, f.name)
+        doc = _first_sentence(docs.get(f.name, ""))
         members = _choices(annotation)
         if members is not None:
-            chosen = type(current)
-            options = " | ".join(m.kind + (" (current)" if m is chosen else "") for m in members)
-            choices.append((name, options, _first_sentence(docs.get(f.name, ""))))
-            continue
-        nested = _dataclass_of(annotation)
-        if nested is not None:
-            inner_choices = [h for h in typing.get_type_hints(nested).values() if _choices(h) is not None]
-            if depth == 0 and not inner_choices:
-                groups.append((f"--{name.replace('_', '-')}.*", count_flags(nested), _first_sentence(docs.get(f.name, ""))))
+            options = " | ".join(m.kind + (" (current)" if m is type(current) else "") for m in members)
+            choices.append((name, options, doc))
+        elif _dataclass_of(annotation) is not None:
+            if _has_choices(current):
+                _walk(current, f"{name}.", groups, choices)
             else:
-                before = len(choices)
-                _walk(nested, current, f"{name}.", flags, groups, choices, depth + 1)
-                rest = count_flags(nested) - sum(count_flags(type(getattr(current, g.name))) for g in dataclasses.fields(nested)
-                                                 if _choices(typing.get_type_hints(nested)[g.name]) is not None)
-                if rest and len(choices) > before:
-                    groups.append((f"--{name.replace('_', '-')}.*", rest, _first_sentence(docs.get(f.name, ""))))
-            continue
-        if depth == 0:
-            flags.append((f.name, current, _first_sentence(docs.get(f.name, ""))))
+                groups.append((f"--{name.replace('_', '-')}.*", count_flags(current), doc))
+        else:
+            own += 1
+    if prefix and own:
+        groups.append((f"--{prefix.replace('_', '-')}*", own, "its own settings (the groups under it are listed apart)"))
 
 
 def _wrap(left: str, text: str, indent: int) -> list[str]:
     lines, line = [], f"  {left:<{indent - 2}}"
-    if len(line) > indent:
+    if len(left) > indent - 4:  # no room for a gap: the text starts on the next line
         lines.append(line.rstrip())
         line = " " * indent
     for word in text.split():
@@ -125,10 +117,14 @@ def _wrap(left: str, text: str, indent: int) -> list[str]:
 
 def summary_help(cls: type, default: Any, prog: str, description: str, positional: tuple[str, ...] = ()) -> str:
     """The short help of `prog`: usage, description, top-level flags, provider choices, setting groups."""
-    flags: list = []
     groups: list = []
     choices: list = []
-    _walk(cls, default, "", flags, groups, choices, 0)
+    docs = field_docs(cls)
+    top = []
+    for f, annotation, current in _fields(default):
+        if _choices(annotation) is None and _dataclass_of(annotation) is None:
+            top.append((f.name, current, _first_sentence(docs.get(f.name, ""))))
+    _walk(default, "", groups, choices)
     indent = 28
     usage = f"usage: {prog} [-h] [--help-all] [--config FILE.yaml]"
     usage += "".join(f" {name.upper()}" for name in positional)
@@ -136,18 +132,17 @@ def summary_help(cls: type, default: Any, prog: str, description: str, positiona
         usage += " [ROLE:PROVIDER ...]"
     usage += " [--GROUP.FIELD VALUE ...]"
     lines = [usage, "", description.strip(), ""]
-    top = [(n, v, d) for n, v, d in flags if n not in positional]
-    pos = [(n, v, d) for n, v, d in flags if n in positional]
-    if pos:
+    if positional:
         lines.append("positional arguments:")
-        for name, _, doc in pos:
+        for name, _, doc in (t for t in top if t[0] in positional):
             lines += _wrap(name.upper(), doc, indent)
         lines.append("")
     lines.append("options:")
     lines += _wrap("-h, --help", "this summary", indent)
-    lines += _wrap("--help-all", f"every flag ({count_flags(cls)} with the chosen providers), with its default", indent)
+    providers = " with the current providers" if choices else ""
+    lines += _wrap("--help-all", f"every flag ({count_flags(default)}{providers}), with its default", indent)
     lines += _wrap("--config FILE.yaml", "start from a saved config (a run's *_config.yaml); flags override it", indent)
-    for name, value, doc in top:
+    for name, value, doc in (t for t in top if t[0] not in positional):
         lines += _wrap(f"--{name.replace('_', '-')}", f"{doc} (default: {value})", indent)
     if choices:
         lines += ["", "providers (choose one per role as ROLE:PROVIDER, e.g. perception.segmenter:sam; then its flags",
@@ -157,5 +152,5 @@ def summary_help(cls: type, default: Any, prog: str, description: str, positiona
     if groups:
         lines += ["", "settings (--GROUP.FIELD VALUE; every field and its default: --help-all, or a run's saved config):"]
         for name, count, doc in groups:
-            lines += _wrap(name, f"{count} flags. {doc}", indent)
+            lines += _wrap(name, f"{count} flag{'s' if count != 1 else ''}. {doc}", indent)
     return "\n".join(lines) + "\n"

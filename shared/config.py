@@ -483,7 +483,7 @@ def parse_cli(cls: type[T], args: Sequence[str] | None = None, description: str 
     from shared.cli_help import SUMMARY_HELP_OVER_FLAGS, count_flags, positional_fields, summary_help
     if "--help-all" in remaining:  # tyro's full help: every flag of the chosen providers
         remaining = ["--help" if a == "--help-all" else a for a in remaining]
-    elif ("-h" in remaining or "--help" in remaining) and count_flags(cls) > SUMMARY_HELP_OVER_FLAGS:
+    elif ("-h" in remaining or "--help" in remaining) and count_flags(default) > SUMMARY_HELP_OVER_FLAGS:
         print(summary_help(cls, default, prog or cls.__name__, text, positional_fields(cls)), end="")
         raise SystemExit(0)
     # Flags may follow the provider subcommands they sit above (`build CAPTURE perception.segmenter:sam --out RUN`).

@@ -107,13 +107,17 @@ def run_demo(config: DemoConfig, progress: Optional[Callable[[str, int, int], No
     result = build_graph(build, progress=progress)
     metrics = result.metrics
     mapping, graph = metrics.get("mapping", {}), metrics.get("graph", {})
+    strict = graph.get("strict", {})
     rows.append(("mapping (simulated segmenter)",
                  f"{metrics['objects']} objects from {metrics['frames']} frames; recall {mapping.get('recall', float('nan')):.3f}, "
                  f"duplicates {mapping.get('duplicates', '?')}"))
     rows.append(("semantics (simulated VLM, re-shot, RAG)",
                  f"{metrics['nodes']} nodes ({metrics['background_nodes']} background); node precision "
-                 f"{graph.get('node_precision', float('nan')):.3f}"))
+                 f"{graph.get('node_precision', float('nan')):.3f} (strict {strict.get('node_precision', float('nan')):.3f}, "
+                 f"F1 {strict.get('f1', float('nan')):.3f}; against a simulated VLM)"))
     rows.append(("edges (geometric rules)",
-                 f"{metrics['edges']} edges; edge precision {graph.get('edge_precision', float('nan')):.3f}"))
+                 f"{metrics['edges']} edges; edge precision {graph.get('edge_precision', float('nan')):.3f} "
+                 f"({strict.get('object_relation_precision', float('nan')):.3f} without the "
+                 f"{strict.get('structural_edges', 0)} edges on walls and floor)"))
     rows.append(("outputs", f"{build.out}/graph.json, metrics.json, graph.rrd (open with `rerun {build.out}/graph.rrd`)"))
     return rows, result

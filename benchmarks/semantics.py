@@ -39,13 +39,21 @@ class ModeScore:
     node_precision: float
     valid_nodes: int
     duplicates: int
+    strict_precision: float
+    """The shared scorer's (backend/eval/scoring.py): broad names do not count, abstentions do (as misses)."""
+    f1: float
+    """The shared scorer's one-to-one F1 over the objects the capture showed (duplicates count against it)."""
+
+
+def _mode_score(m) -> ModeScore:
+    return ModeScore(m.node_precision, m.valid_nodes, m.duplicates, m.strict["node_precision"], m.strict["f1"])
 
 
 def score_modes(run_dir: Path) -> dict[str, ModeScore]:
     """Every semantics mode on the fused objects of one demo run."""
     objects = load_objects(run_dir / "build")
     scores = score_semantics_modes(objects, SimulationTruth.load(run_dir / "build", run_dir / "capture", objects))
-    return {mode: ModeScore(m.node_precision, m.valid_nodes, m.duplicates) for mode, m in scores.items()}
+    return {mode: _mode_score(m) for mode, m in scores.items()}
 
 
 def score_conceptgraphs_style(run_dir: Path) -> ModeScore:
@@ -53,7 +61,7 @@ def score_conceptgraphs_style(run_dir: Path) -> ModeScore:
     config = demo_build_config()
     config.capture = run_dir / "capture"
     metrics = conceptgraphs_style(config, run_dir / "cg_style").metrics
-    return ModeScore(metrics.node_precision, metrics.valid_nodes, metrics.duplicates)
+    return _mode_score(metrics)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,6 +94,14 @@ def main(argv: list[str] | None = None) -> int:
     print("| mean | " + " | ".join(f"{means[m]:.3f}" for m in columns)
           + f" | {100 * (means['full'] - means['passive']):+.1f} |")
     print("\nCells: node precision (valid-node duplicates). Outputs under", root)
+    print("\nThe same graphs by the shared scorer (as `rag3dsg eval` scores real captures):\n")
+    print("| world | " + " | ".join(columns) + " | full - passive |")
+    print("|---|" + "---|" * (len(columns) + 1))
+    for spec, scores in table.items():
+        cells = [f"{scores[m].strict_precision:.3f} / {scores[m].f1:.3f}" for m in columns]
+        margin = scores["full"].f1 - scores["passive"].f1
+        print(f"| {spec} | " + " | ".join(cells) + f" | {100 * margin:+.1f} |")
+    print("\nCells: strict node precision / one-to-one F1; the margin is in F1.")
     return 0
 
 

@@ -161,6 +161,22 @@ def test_relation_precision_and_recall(tmp_path, gt):
     assert (score.gt_relations_scored, score.gt_relations_found) == (3, 2)
     assert score.relation_recall == pytest.approx(2 / 3)
     assert [(m["subject"], m["relation"], m["object"]) for m in score.missed_relations] == [(4, "near", 1)]
+    # the edge with an end on the floor is counted apart: of the 4 between objects, 2 are right
+    assert score.structural_edges == 1 and score.object_relation_precision == pytest.approx(2 / 4)
+
+
+def test_f1_counts_one_node_per_object_so_a_duplicate_costs_like_a_wrong_node(tmp_path, gt):
+    left, right = grid(TABLE)[:32], grid(TABLE)[32:]
+    nodes = [(1, "table", left), (2, "dining table", right), (3, "cup", grid(CUP)), (4, "object", grid(CHAIR))]
+    score = score_run(write_run(tmp_path / "dup", nodes), gt)
+    # strict precision lets both table nodes count; F1 finds the table once
+    assert (score.correct_nodes, score.foreground_nodes, score.objects_found, score.duplicate_nodes) == (3, 4, 2, 1)
+    assert score.node_precision == pytest.approx(3 / 4) and score.f1_precision == pytest.approx(2 / 4)
+    assert score.f1_recall == pytest.approx(2 / 3)  # table and cup of the three in scope (the chair abstained)
+    assert score.f1 == pytest.approx(2 * 0.5 * (2 / 3) / (0.5 + 2 / 3))
+    # the control: without the duplicate, F1's precision rises and strict precision does not move it the same way
+    single = score_run(write_run(tmp_path / "single", [nodes[0], nodes[2], nodes[3]]), gt)
+    assert single.duplicate_nodes == 0 and single.f1_precision == pytest.approx(2 / 3) and single.f1 > score.f1
 
 
 def test_recall_scope_and_category_rows(tmp_path, gt):

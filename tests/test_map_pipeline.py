@@ -143,6 +143,10 @@ def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_
     second = json.loads((tmp_path / "second" / "metrics.json").read_text())["usage"]
     assert first["calls"] - first["cached_calls"] == first_requests and first["prompt_tokens"] > 0 and first["cost_usd"] > 0
     assert second["cached_calls"] == second["calls"] > 0 and second["cost_usd"] == 0
+    # a simulated capture is also scored by the shared scorer, as `rag3dsg eval` scores real ones
+    strict = json.loads((tmp_path / "first" / "metrics.json").read_text())["graph"]["strict"]
+    assert {"node_precision", "lenient_precision", "f1", "duplicate_nodes", "object_relation_precision"} <= set(strict)
+    assert 0 <= strict["node_precision"] <= strict["lenient_precision"] <= 1
     for run in ("first", "second"):
         for path in (tmp_path / run).rglob("*"):
             if path.is_file() and path.suffix in (".json", ".yaml"):

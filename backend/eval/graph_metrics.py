@@ -20,8 +20,9 @@ count, duplicates), here measured instead of judged:
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 from backend.graph.scene_graph import SceneGraph
@@ -47,11 +48,17 @@ class GraphMetrics:
     correct_edges: int
     edge_precision: float
     """nan when no edge joins two matched nodes."""
+    strict: dict = field(default_factory=dict)
+    """The same graph by the shared scorer (backend/eval/scoring.py, as `rag3dsg eval` scores real
+    captures): strict and lenient precision with abstentions counted, one-to-one F1 over the
+    objects the capture showed, and relation precision without structural edges (`strict_scores`)."""
 
     def summary(self) -> str:
         return (f"node precision {self.node_precision:.3f} ({self.correct_nodes}/{self.valid_nodes} valid of {self.nodes}), "
                 f"duplicates {self.duplicates}, background recall {self.background_recall:.2f}, "
-                f"edge precision {self.edge_precision:.3f} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges)")
+                f"edge precision {self.edge_precision:.3f} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges)"
+                + (f"; shared scorer: strict {self.strict['node_precision']:.3f}, F1 {self.strict['f1']:.3f}"
+                   if self.strict else ""))
 
 
 def _world_relations(world: World) -> dict[tuple[int, int], set[str]]:
@@ -59,6 +66,25 @@ def _world_relations(world: World) -> dict[tuple[int, int], set[str]]:
     for r in world.relations:
         relations.setdefault((r.subject, r.object), set()).add(r.relation)
     return relations
+
+
+STRICT_FIELDS = ("node_precision", "lenient_precision", "named_precision", "unnamed_nodes", "f1", "f1_precision",
+                 "f1_recall", "duplicate_nodes", "object_relation_precision", "structural_edges")
+"""The shared scorer's figures a simulated run reports beside its own (GraphMetrics.strict)."""
+
+
+def strict_scores(graph: SceneGraph, objects: Sequence[MapObject], truth: SimulationTruth,
+                  min_visible_pixels: int = 200) -> dict:
+    """`graph` scored by the shared scorer against the synthetic world, the objects the capture
+    showed (at least `min_visible_pixels` pixels with usable depth in one frame) in recall's scope."""
+    from backend.eval.ground_truth import GroundTruth
+    from backend.eval.scoring import ScoreConfig, score_graph
+
+    gt = GroundTruth.from_world_dict(truth.world.to_dict())
+    seen = {i for i, n in truth.seen_pixels.items() if n >= min_visible_pixels}
+    gt.objects = [dataclasses.replace(o, frames_visible=int(o.id in seen)) for o in gt.objects]
+    score = score_graph(graph, {o.id: o.points for o in objects}, gt, ScoreConfig(min_frames_visible=1))
+    return {name: getattr(score, name) for name in STRICT_FIELDS}
 
 
 def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], truth: SimulationTruth,
@@ -92,8 +118,8 @@ def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], truth: Simul
         if a is None or b is None or a == b:
             continue
         scored += 1
-        truth = relations.get((a, b), set())
-        if edge.relation in truth or (edge.relation == "near" and (truth or relations.get((b, a)))):
+        expected = relations.get((a, b), set())
+        if edge.relation in expected or (edge.relation == "near" and (expected or relations.get((b, a)))):
             right += 1
     nan = float("nan")
     return GraphMetrics(
@@ -108,4 +134,5 @@ def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], truth: Simul
         scored_edges=scored,
         correct_edges=right,
         edge_precision=right / scored if scored else nan,
+        strict=strict_scores(graph, objects, truth),
     )

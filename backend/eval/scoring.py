@@ -42,6 +42,13 @@ lets any broader name count. `lenient_precision` reports that rule for compariso
   records any relation between the two, either way). Relation recall: of the ground-truth
   relations whose two objects are each matched by some node, the share with an edge of the same
   relation in the same direction between nodes matched to them; the misses are listed;
+- one-to-one F1 over ground-truth objects: each object can be found by one correct node, so a
+  second correct node on the same object (a duplicate) counts against precision like a wrong
+  or unnamed one. f1_precision = objects found / foreground nodes, f1_recall = objects in scope
+  found / objects in scope (= recall), f1 their harmonic mean; duplicate_nodes counts the
+  correct nodes beyond the first per object;
+- object relation precision: relation precision over the edges between two non-structural
+  objects; edges with an end on a wall, floor or ceiling are counted apart (structural_edges);
 - per category (objects in scope): count, recalled, mapped, foreground nodes matched, correct.
 
 Undefined ratios (nothing to divide by) are nan here and null in `to_dict`.
@@ -152,6 +159,16 @@ class GraphScore:
     missed_relations: list[dict]
     categories: list[CategoryRow]
     node_scores: list[NodeScore]
+    objects_found: int = 0
+    """Distinct ground-truth objects (in scope or not) with at least one correct node."""
+    duplicate_nodes: int = 0
+    """Correct nodes beyond the first on their object."""
+    f1_precision: float = float("nan")
+    f1_recall: float = float("nan")
+    f1: float = float("nan")
+    structural_edges: int = 0
+    """Scored edges with an end on a structural object (wall, floor, ceiling), left out of the next figure."""
+    object_relation_precision: float = float("nan")
 
     def summary(self) -> str:
         """One paragraph of the headline figures."""
@@ -159,6 +176,7 @@ class GraphScore:
             f"strict node precision {_fmt(self.node_precision)} ({self.correct_nodes}/{self.foreground_nodes} foreground "
             f"nodes; named {_fmt(self.named_precision)} with {self.unnamed_nodes} unnamed; lenient {_fmt(self.lenient_precision)}), "
             f"recall {_fmt(self.recall)} ({self.recalled}/{self.gt_in_scope} in scope; mapped {_fmt(self.mapped_recall)}), "
+            f"F1 {_fmt(self.f1)} (one node per object: {self.duplicate_nodes} duplicates count against it), "
             f"{_fmt(self.nodes_per_object, 2)} nodes per object, {len(self.oversize)} oversize, "
             f"relations: precision {_fmt(self.relation_precision)} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges), "
             f"recall {_fmt(self.relation_recall)} ({self.gt_relations_found}/{self.gt_relations_scored})"
@@ -293,8 +311,15 @@ def load_run(run_dir: str | Path):
 
 def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig] = None) -> GraphScore:
     """Score the run's graph.json and fused objects against `gt` (rules in the module docs)."""
-    config = config or ScoreConfig()
     graph, points = load_run(run_dir)
+    return score_graph(graph, points, gt, config, run=str(run_dir))
+
+
+def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: Optional[ScoreConfig] = None,
+                run: str = "") -> GraphScore:
+    """Score a scene graph whose node ids are the keys of `points` (each fused object's map-frame
+    points) against `gt` (rules in the module docs)."""
+    config = config or ScoreConfig()
     objects = {o.id: o for o in gt.objects}
 
     scores: list[NodeScore] = []
@@ -331,7 +356,7 @@ def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig
     gt_rel: dict[tuple[int, int], set[str]] = {}
     for r in gt.relations:
         gt_rel.setdefault((r.subject, r.object), set()).add(r.relation)
-    scored_edges = correct_edges = 0
+    scored_edges = correct_edges = structural_edges = correct_object_edges = 0
     found_edges: set[tuple[int, str, int]] = set()
     for edge in graph.edges:
         a, b = match.get(edge.source), match.get(edge.target)
@@ -340,8 +365,12 @@ def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig
         scored_edges += 1
         found_edges.add((a, edge.relation, b))
         forward = gt_rel.get((a, b), set())
-        if edge.relation in forward or (edge.relation == "near" and (forward or gt_rel.get((b, a)))):
-            correct_edges += 1
+        right = edge.relation in forward or (edge.relation == "near" and bool(forward or gt_rel.get((b, a))))
+        correct_edges += right
+        if objects[a].structural or objects[b].structural:
+            structural_edges += 1
+        else:
+            correct_object_edges += right
     scored_relations = [r for r in gt.relations if r.subject in mapped_ids and r.object in mapped_ids]
     missed = [
         {"subject": r.subject, "relation": r.relation, "object": r.object,
@@ -361,8 +390,11 @@ def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig
     recalled = sum(1 for o in scope if o.id in recalled_ids)
     mapped = sum(1 for o in scope if o.id in mapped_ids)
     distinct = len({s.gt_id for s in on_objects})
+    f1_precision, f1_recall = _ratio(len(recalled_ids), len(fg)), _ratio(recalled, len(scope))
+    f1 = 2 * f1_precision * f1_recall / (f1_precision + f1_recall) if f1_precision + f1_recall > 0 else (
+        0.0 if f1_precision == 0 or f1_recall == 0 else float("nan"))
     return GraphScore(
-        run=str(run_dir), ground_truth=gt.source, config=asdict(config),
+        run=run, ground_truth=gt.source, config=asdict(config),
         nodes=len(scores), foreground_nodes=len(fg), unnamed_nodes=len(fg) - len(named),
         matched_foreground_nodes=sum(1 for s in fg if s.gt_id is not None), correct_nodes=len(correct),
         node_precision=_ratio(len(correct), len(fg)), named_precision=_ratio(len(correct), len(named)),
@@ -375,6 +407,10 @@ def score_run(run_dir: str | Path, gt: GroundTruth, config: Optional[ScoreConfig
         gt_relations_scored=len(scored_relations), gt_relations_found=len(scored_relations) - len(missed),
         relation_recall=_ratio(len(scored_relations) - len(missed), len(scored_relations)), missed_relations=missed,
         categories=rows, node_scores=scores,
+        objects_found=len(recalled_ids), duplicate_nodes=len(correct) - len(recalled_ids),
+        f1_precision=f1_precision, f1_recall=f1_recall, f1=f1,
+        structural_edges=structural_edges,
+        object_relation_precision=_ratio(correct_object_edges, scored_edges - structural_edges),
     )
 
 

@@ -325,3 +325,25 @@ def test_a_drifted_copy_of_an_object_is_labelled_as_that_object():
     assert np.linalg.norm(labeler.drift_offset(side + [0.0, 0.0, 2.0], VASE, max_drift_m=0.3)) <= 0.3 + 1e-9
     with pytest.raises(ValueError, match="not an object"):
         labeler.drift_offset(side, 999)
+
+
+# -- issue 16's negative control, recorded before the fix -----------------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason="issue 16: the simulated VLM answers a re-shot from the side channel's labels "
+                                       "of the points it shows, whatever the pixels; a black render still reads as the object")
+def test_a_black_re_shot_is_not_read_as_the_object():
+    from backend.mapping.objects import MapObject
+    from backend.semantics.reshot import reshoot
+
+    rng = np.random.default_rng(1)
+    desk_top = np.column_stack([rng.uniform(-0.55, 0.55, 400), rng.uniform(-0.25, 0.25, 400), np.full(400, 0.75)])
+    colors = np.full((len(desk_top), 3), 0.5, np.float32)
+    desk = MapObject(id=70, points=desk_top, colors=colors, embedding=np.ones(4) / 2)
+    truth = SimulationTruth(_world())
+    truth.objects_mapped([desk])
+    query = reshoot(desk.points, desk.colors, None).best.to_image_query(desk.id)
+    black = ImageQuery(rgb=np.zeros_like(query.rgb), source=query.source, mask=query.mask, kind="reshot")
+    vlm = SimulatedCaptioner(truth, SimulatedVlmConfig(**QUIET))
+    assert vlm.caption(query) == "desk"
+    assert vlm.caption(black) != "desk"  # a VLM shown a black image cannot name the desk

@@ -12,6 +12,13 @@ others at the defaults the *parent* declares (a `default_factory` that builds a 
 child is honoured), then merges the file, then builds the object with dacite (strict: unknown
 keys and wrong types are errors, reported with the file and the dotted field path). On the
 command line (`parse_cli`) the flags are applied on top of that, by tyro.
+
+A field may hold one of several provider configs (a union of dataclasses that each name
+themselves by a `kind` class attribute: backend/providers.py). Such a field is saved with its
+`kind`, loaded by it (a file may switch providers; the other keys merge over that provider's
+defaults), and offered on the command line as a subcommand, `ROLE:KIND`, whose flags follow.
+A config with many flags answers `--help` with a summary (shared/cli_help.py) and `--help-all`
+with every flag.
 """
 
 from __future__ import annotations

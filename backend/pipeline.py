@@ -41,7 +41,7 @@ from backend.mapping.objects import MapObject
 from backend.models import ModelsConfig
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
 from backend.providers import BuildContext
-from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers, usage_of
+from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers, role_failures, usage_of
 from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
 from backend.types import ProviderUsage, RelationJudge
 from backend.viz.rerun_log import RerunLog, VizConfig
@@ -213,15 +213,15 @@ class ProvidersUsed:
     clients: list
     """Every endpoint client, shared by the roles that use one."""
 
+    def roles(self) -> dict:
+        return {**self.semantics.roles(), "relations": self.relations}
+
     def names(self) -> dict[str, str]:
-        return {**self.semantics.names(), "relations": self.relations.name}
+        return {role: p.name for role, p in self.roles().items()}
 
     def failures(self) -> dict[str, dict[str, int]]:
         """Per role, the answers its provider replaced by a fallback, by kind."""
-        failures = self.semantics.failures()
-        if getattr(self.relations, "failures", None):
-            failures["relations"] = dict(sorted(self.relations.failures.items()))
-        return failures
+        return role_failures(self.roles())
 
     def usage(self) -> ProviderUsage:
         return usage_of(self.clients)

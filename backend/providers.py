@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional, Union
 import tyro
 
 from backend.models import ModelsConfig
+from shared.config import provider_kind
 from shared.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 def provider_union(*configs: type) -> Any:
     """The type of a role's field: one tyro subcommand per provider config, named by its `kind`."""
     for config in configs:
-        if not isinstance(getattr(config, "kind", None), str):
+        if provider_kind(config) is None:
             raise TypeError(f"{config.__name__} needs a class attribute `kind` naming its provider")
     return Union[tuple(Annotated[config, tyro.conf.subcommand(config.kind)] for config in configs)]
 

@@ -64,6 +64,15 @@ def score_conceptgraphs_style(run_dir: Path) -> ModeScore:
     return _mode_score(metrics)
 
 
+def print_table(table: dict[str, dict[str, ModeScore]], columns: list[str], cell, margin_of) -> None:
+    """One markdown row per world: `cell(score)` per column, then full - passive by `margin_of`."""
+    print("| world | " + " | ".join(columns) + " | full - passive |")
+    print("|---|" + "---|" * (len(columns) + 1))
+    for spec, scores in table.items():
+        margin = margin_of(scores["full"]) - margin_of(scores["passive"])
+        print(f"| {spec} | " + " | ".join(cell(scores[m]) for m in columns) + f" | {100 * margin:+.1f} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="scene:seed pairs")
@@ -84,23 +93,13 @@ def main(argv: list[str] | None = None) -> int:
               f"mapping duplicates {mapping.get('duplicates')}, {time.perf_counter() - started:.0f} s", flush=True)
     print()
     columns = [*MODES, "cg_style"]
-    print("| world | " + " | ".join(columns) + " | full - passive |")
-    print("|---|" + "---|" * (len(columns) + 1))
-    for spec, scores in table.items():
-        cells = [f"{scores[m].node_precision:.3f} ({scores[m].duplicates})" for m in columns]
-        margin = scores["full"].node_precision - scores["passive"].node_precision
-        print(f"| {spec} | " + " | ".join(cells) + f" | {100 * margin:+.1f} |")
+    print_table(table, columns, lambda m: f"{m.node_precision:.3f} ({m.duplicates})", lambda m: m.node_precision)
     means = {m: statistics.mean(table[s][m].node_precision for s in table) for m in columns}
     print("| mean | " + " | ".join(f"{means[m]:.3f}" for m in columns)
           + f" | {100 * (means['full'] - means['passive']):+.1f} |")
     print("\nCells: node precision (valid-node duplicates). Outputs under", root)
     print("\nThe same graphs by the shared scorer (as `rag3dsg eval` scores real captures):\n")
-    print("| world | " + " | ".join(columns) + " | full - passive |")
-    print("|---|" + "---|" * (len(columns) + 1))
-    for spec, scores in table.items():
-        cells = [f"{scores[m].strict_precision:.3f} / {scores[m].f1:.3f}" for m in columns]
-        margin = scores["full"].f1 - scores["passive"].f1
-        print(f"| {spec} | " + " | ".join(cells) + f" | {100 * margin:+.1f} |")
+    print_table(table, columns, lambda m: f"{m.strict_precision:.3f} / {m.f1:.3f}", lambda m: m.f1)
     print("\nCells: strict node precision / one-to-one F1; the margin is in F1.")
     return 0
 

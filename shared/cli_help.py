@@ -13,7 +13,7 @@ import dataclasses
 import typing
 from typing import Any
 
-from shared.config import field_docs
+from shared.config import field_docs, provider_choices
 
 _WIDTH = 100
 SUMMARY_HELP_OVER_FLAGS = 40
@@ -38,20 +38,6 @@ def _first_sentence(doc: str) -> str:
     return text
 
 
-def _choices(annotation: Any) -> list[type] | None:
-    """The member classes of a provider union (dataclasses that name themselves by `kind`), else None."""
-    if typing.get_origin(annotation) is not typing.Union:
-        return None
-    members = []
-    for member in typing.get_args(annotation):
-        if typing.get_origin(member) is typing.Annotated:
-            member = typing.get_args(member)[0]
-        if not (dataclasses.is_dataclass(member) and isinstance(getattr(member, "kind", None), str)):
-            return None
-        members.append(member)
-    return members
-
-
 def _dataclass_of(annotation: Any) -> type | None:
     if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
         return annotation
@@ -68,15 +54,15 @@ def count_flags(value: Any) -> int:
     """Flags under a config instance, nested groups included (a provider role counts its current provider's)."""
     total = 0
     for _, annotation, current in _fields(value):
-        if _choices(annotation) is not None or _dataclass_of(annotation) is not None:
+        if provider_choices(annotation) is not None or _dataclass_of(annotation) is not None:
             total += count_flags(current)
         else:
             total += 1
     return total
 
 
-def _has_choices(value: Any) -> bool:
-    return any(_choices(a) is not None or (_dataclass_of(a) is not None and _has_choices(c)) for _, a, c in _fields(value))
+def _hasprovider_choices(value: Any) -> bool:
+    return any(provider_choices(a) is not None or (_dataclass_of(a) is not None and _hasprovider_choices(c)) for _, a, c in _fields(value))
 
 
 def _walk(value: Any, prefix: str, groups: list, choices: list) -> None:
@@ -86,12 +72,12 @@ def _walk(value: Any, prefix: str, groups: list, choices: list) -> None:
     for f, annotation, current in _fields(value):
         name = f"{prefix}{f.name}"
         doc = _first_sentence(docs.get(f.name, ""))
-        members = _choices(annotation)
+        members = provider_choices(annotation)
         if members is not None:
             options = " | ".join(m.kind + (" (current)" if m is type(current) else "") for m in members)
             choices.append((name, options, doc))
         elif _dataclass_of(annotation) is not None:
-            if _has_choices(current):
+            if _hasprovider_choices(current):
                 _walk(current, f"{name}.", groups, choices)
             else:
                 groups.append((f"--{name.replace('_', '-')}.*", count_flags(current), doc))
@@ -122,7 +108,7 @@ def summary_help(cls: type, default: Any, prog: str, description: str, positiona
     docs = field_docs(cls)
     top = []
     for f, annotation, current in _fields(default):
-        if _choices(annotation) is None and _dataclass_of(annotation) is None:
+        if provider_choices(annotation) is None and _dataclass_of(annotation) is None:
             top.append((f.name, current, _first_sentence(docs.get(f.name, ""))))
     _walk(default, "", groups, choices)
     indent = 28

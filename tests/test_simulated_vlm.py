@@ -5,6 +5,8 @@ image of a frame of its own, and the query's pixels are that whole frame (FrameP
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -46,11 +48,12 @@ def _world() -> World:
 
 TRUTH = SimulationTruth(_world())
 """The side channel every test's VLM reads (one world; each query a frame of its own)."""
+_STAMPS = itertools.count(1)
 
 
 def _query(instance: np.ndarray, rgb=None, mask=None, kind="crop") -> ImageQuery:
     """A query whose pixels are a whole frame with this ground-truth instance image."""
-    stamp = len(TRUTH._encoded) + 1
+    stamp = next(_STAMPS)
     TRUTH.add_instance(stamp, instance)
     height, width = instance.shape
     rgb = rgb if rgb is not None else np.zeros((height, width, 3), np.uint8)

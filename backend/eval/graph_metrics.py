@@ -80,7 +80,7 @@ def strict_scores(graph: SceneGraph, objects: Sequence[MapObject], truth: Simula
     from backend.eval.ground_truth import GroundTruth
     from backend.eval.scoring import ScoreConfig, score_graph
 
-    gt = GroundTruth.from_world_dict(truth.world.to_dict())
+    gt = GroundTruth.from_world(truth.world, f"{truth.world.scene} seed {truth.world.seed}")
     seen = {i for i, n in truth.seen_pixels.items() if n >= min_visible_pixels}
     gt.objects = [dataclasses.replace(o, frames_visible=int(o.id in seen)) for o in gt.objects]
     score = score_graph(graph, {o.id: o.points for o in objects}, gt, ScoreConfig(min_frames_visible=1))

@@ -144,6 +144,11 @@ class GroundTruth:
             world = World.from_dict(data)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"ground truth {source}: not a readable world.json: {exc}") from exc
+        return cls.from_world(world, source)
+
+    @classmethod
+    def from_world(cls, world, source: str = "world.json") -> GroundTruth:
+        """Convert a synthetic world (shared.sim.world.World) into ground truth."""
         objects = [
             GroundTruthObject(
                 id=int(o.id), category=o.category, synonyms=tuple(o.synonyms),

@@ -48,7 +48,7 @@ from shared.topics import (
     CAMERA_POSE_STATUS,
     COLOR_IMAGE,
     DEPTH_IMAGE,
-    ALL_TOPICS,
+    topic_by_name,
 )
 from shared.errors import ConfigError, InputError
 
@@ -59,7 +59,6 @@ _HOW_TO_POSE = ("record with the edge agent while FAST-LIO2 odometry runs (it wr
 _UNPOSED_LEVELS = (int(messages.DiagnosticLevel.ERROR), int(messages.DiagnosticLevel.STALE))
 _BY_NAME = {topic.name: topic for topic in (COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, CAMERA_POSE, CAMERA_POSE_STATUS)}
 _WANTED = frozenset(_BY_NAME)
-TOPICS_BY_NAME = {topic.name: topic for topic in ALL_TOPICS}
 _PAIRING_BUFFER = 64
 """Frames per stream the pairer holds while waiting for partners. The agent's live pairer holds
 8, but a file or stream may carry one stream a little behind the other in write order; 64
@@ -186,8 +185,10 @@ class CaptureReader:
         `stats.missing_watched`. For topics the reader does not consume itself."""
         if topic in _WANTED:
             raise ValueError(f"{topic} is read into the frames already; watch() is for other topics")
-        if topic not in TOPICS_BY_NAME:
-            raise ValueError(f"{topic} is not a topic of the capture format (shared/topics.py)")
+        try:
+            topic_by_name(topic)
+        except KeyError as error:
+            raise ValueError(f"{topic} is not a topic of the capture format (shared/topics.py)") from error
         self._watched[topic] = receive
 
     def __iter__(self) -> Iterator[PosedFrame]:
@@ -323,13 +324,13 @@ class CaptureReader:
                     unposed.add(messages.stamp_ns(msg))
             elif topic in watched:
                 if decode:  # counting needs no companion: it is only handed to a caller
-                    msg = messages.decode(data, TOPICS_BY_NAME[topic].msgtype)
+                    msg = messages.decode(data, topic_by_name(topic).msgtype)
                     watched[topic][messages.stamp_ns(msg)] = msg
 
         for topic, log_ns, data in self._messages():
             latest["log"] = max(latest["log"], log_ns)
             if topic not in self.topics:  # a stream shows its topics as they come
-                self.topics[topic] = TOPICS_BY_NAME[topic].msgtype
+                self.topics[topic] = topic_by_name(topic).msgtype
                 self.has_status = self.has_status or topic == CAMERA_POSE_STATUS.name
             try:
                 handle(topic, log_ns, data)

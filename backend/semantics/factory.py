@@ -52,26 +52,28 @@ def usage_of(clients) -> ProviderUsage:
     return total
 
 
+def role_failures(roles: dict) -> dict[str, dict[str, int]]:
+    """Per role, the answers its provider replaced by a fallback, by kind (endpoint providers count them)."""
+    return {role: dict(sorted(p.failures.items())) for role, p in roles.items() if getattr(p, "failures", None)}
+
+
 @dataclass
 class SemanticProviders:
     captioner: Captioner
     background: BackgroundJudge
     merger: CaptionMerger
-    clients: list = field(default_factory=list)
-    """The endpoint clients in use (for usage and provenance)."""
     parallel_calls: int = 1
     """Objects described at once: the endpoint's concurrency limit, 1 for local providers."""
 
+    def roles(self) -> dict:
+        """Role name -> the provider playing it."""
+        return {"captioner": self.captioner, "background": self.background, "merger": self.merger}
+
     def names(self) -> dict[str, str]:
-        return {"captioner": self.captioner.name, "background": self.background.name, "merger": self.merger.name}
+        return {role: p.name for role, p in self.roles().items()}
 
     def failures(self) -> dict[str, dict[str, int]]:
-        """Per role, the answers its provider replaced by a fallback, by kind (endpoint providers count them)."""
-        roles = {"captioner": self.captioner, "background": self.background, "merger": self.merger}
-        return {role: dict(sorted(p.failures.items())) for role, p in roles.items() if getattr(p, "failures", None)}
-
-    def usage(self) -> ProviderUsage:
-        return usage_of(self.clients)
+        return role_failures(self.roles())
 
 
 def make_providers(config: SemanticProvidersConfig, context: BuildContext | None = None) -> SemanticProviders:
@@ -82,5 +84,5 @@ def make_providers(config: SemanticProvidersConfig, context: BuildContext | None
         context.vlm_endpoint = config.vlm.endpoint  # LLM roles that share it send their calls there
     captioner, background = config.vlm.build(context)
     merger = config.llm.build(context)
-    parallel = context.chat_client(config.vlm.endpoint).config.max_concurrency if isinstance(config.vlm, EndpointVlmConfig) else 1
-    return SemanticProviders(captioner, background, merger, context.clients(), parallel)
+    parallel = captioner.client.config.max_concurrency if isinstance(config.vlm, EndpointVlmConfig) else 1
+    return SemanticProviders(captioner, background, merger, parallel)

@@ -55,7 +55,8 @@ def _votes(detection):
 
 def test_noise_off_gives_exact_masks():
     frame = _frame()
-    dets = SimulatedSegmenter(_truth(frames=[0]), SimulatedSegmenterConfig()).segment(frame)
+    exact = SimulatedSegmenterConfig(confidence_half_px=0, truncated_confidence_scale=1.0, confidence_sigma=0.0)
+    dets = SimulatedSegmenter(_truth(frames=[0]), exact).segment(frame)
     assert len(dets) == 4
     for d in dets:
         (gid,) = _votes(d)
@@ -63,6 +64,20 @@ def test_noise_off_gives_exact_masks():
         assert d.confidence == pytest.approx(0.95) and d.label is None and d.source == "simulated"
     mug = next(d for d in dets if 4 in _votes(d))
     assert mug.box_xyxy == (45, 15, 50, 20) and _votes(mug) == {4: 25}
+
+
+def test_confidence_follows_how_much_of_the_object_is_visible():
+    """Without noise: area / (area + half) times the maximum, and a mask touching the border is
+    scaled by the truncation factor, so a detector ranks a big, whole view first."""
+    cfg = SimulatedSegmenterConfig(confidence_mean=0.9, confidence_half_px=300, truncated_confidence_scale=0.5,
+                                   confidence_sigma=0.0)
+    dets = SimulatedSegmenter(_truth(frames=[0]), cfg).segment(_frame())
+    by_id = {next(iter(_votes(d))): d.confidence for d in dets}
+    assert by_id[2] == pytest.approx(0.9 * 300 / 600) and by_id[3] == pytest.approx(0.9 * 300 / 600)
+    assert by_id[4] == pytest.approx(0.9 * 25 / 325)
+    wall_area = int((_instance() == 1).sum())
+    assert by_id[1] == pytest.approx(0.9 * wall_area / (wall_area + 300) * 0.5)  # the wall touches the border
+    assert by_id[2] > by_id[4]
 
 
 def test_labels_structural_and_small_objects():

@@ -43,6 +43,18 @@ def _tight_box(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
 
 
+def visible_confidence(mask: np.ndarray, config: SimulatedSegmenterConfig) -> float:
+    """The noise-free confidence of a mask: `confidence_mean`, scaled down for a small mask
+    (area / (area + confidence_half_px)) and for one that touches the image border."""
+    area = int(np.count_nonzero(mask))
+    confidence = config.confidence_mean
+    if config.confidence_half_px > 0:
+        confidence *= area / (area + config.confidence_half_px)
+    if mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
+        confidence *= config.truncated_confidence_scale
+    return confidence
+
+
 def touching_pairs(instance: np.ndarray, ids: set[int]) -> list[tuple[int, int]]:
     """Sorted (a, b), a < b, of ids in `ids` whose masks share a 4-neighbour pixel edge."""
     pairs = set()
@@ -84,7 +96,7 @@ class SimulatedSegmenter(Segmenter):
         for mask in masks:
             mask = self._jitter(mask, rng)
             votes = instance_votes(instance, mask)
-            confidence = float(np.clip(rng.normal(cfg.confidence_mean, cfg.confidence_sigma), 0.0, 1.0))
+            confidence = float(np.clip(rng.normal(visible_confidence(mask, cfg), cfg.confidence_sigma), 0.0, 1.0))
             label = None
             if cfg.with_labels and votes:
                 label = self.world.object(max(votes, key=lambda k: (votes[k], -k))).category

@@ -273,6 +273,21 @@ def test_best_view_faces_the_side_the_crops_saw():
         np.testing.assert_allclose(candidate.camera.matrix(), expected.matrix(), atol=1e-12)
 
 
+def test_a_random_view_choice_ignores_the_score_and_is_seeded():
+    """The negative control of the view score: views drawn uniformly from the candidates, the same
+    for the same seed, different for another."""
+    points, colors, _ = box_surface(half_extent=(0.6, 0.25, 0.4))
+    prior = np.array([[0.1, 1.0, -0.3]])
+    scored = reshoot(points, colors, prior, ReshotConfig())
+    drawn = [reshoot(points, colors, prior, ReshotConfig(view_choice="random", view_choice_seed=s)) for s in (0, 0, 1)]
+    indices = [[v.index for v in r.top_views] for r in drawn]
+    assert indices[0] == indices[1] != indices[2]
+    assert indices[0] != [v.index for v in scored.top_views]
+    assert drawn[0].best.view.index == indices[0][0]
+    with pytest.raises(ValueError, match="view_choice"):
+        ReshotConfig(view_choice="best")
+
+
 def test_map_object_entry_point_uses_the_crop_directions():
     points, colors, _ = box_surface(half_extent=(0.6, 0.25, 0.4))
     crops = [Crop(i, 0, (0, 0, 1, 1), 0.9, unit([0.0, 1.0, -0.3])) for i in range(3)]

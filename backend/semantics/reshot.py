@@ -223,7 +223,10 @@ def reshoot(
 
     scores = score_views(points, prior_directions, config, directions)
     candidates = _candidates(scores)
-    top_views = [candidates[i] for i in scores.ranking()[: config.top_k_views]]
+    ranking = scores.ranking()
+    if config.view_choice == "random":
+        ranking = np.random.default_rng([config.view_choice_seed, len(points)]).permutation(len(candidates))
+    top_views = [candidates[int(i)] for i in ranking[: config.top_k_views]]
     to_render = top_views if config.render_top_k else top_views[:1]
     radius = object_splat_radius(points, scores.framing, config)
     rendered = [render_view(points, colors, view, scores.framing, config, radius) for view in to_render]

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -112,6 +113,11 @@ class ReshotConfig:
     """Splat radius = this x the projected point spacing (pixels), clamped; a regular grid needs 0.71, random points 1.5 (0.1% holes)."""
     background_rgb: tuple[int, int, int] = (255, 255, 255)
     """Colour of pixels no point covers, RGB 0..255."""
+    view_choice: Literal["score", "random"] = "score"
+    """How the views are ranked: "score" (the paper's view score) or "random", a negative control in
+    which the captioned view is drawn uniformly from the candidates (seeded by `view_choice_seed`)."""
+    view_choice_seed: int = 0
+    """Seed of the "random" view choice, mixed with the object's point count."""
     top_k_views: int = 4
     """Best views kept for review (the paper's supplementary shows the top 4)."""
     render_top_k: bool = True
@@ -123,6 +129,8 @@ class ReshotConfig:
             raise ConfigError(f"re-shot weights alpha_vis, alpha_horiz, alpha_prior must be >= 0 and sum to 1, got {alphas}")
         if self.n_views < 1:
             raise ConfigError(f"n_views must be >= 1, got {self.n_views}")
+        if self.view_choice not in ("score", "random"):
+            raise ConfigError(f"view_choice must be 'score' or 'random', got {self.view_choice!r}")
         if not 1 <= self.top_k_views <= self.n_views:
             raise ConfigError(f"top_k_views must be in 1..n_views={self.n_views}, got {self.top_k_views}")
         if self.image_width < 1 or self.image_height < 1:

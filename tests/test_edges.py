@@ -101,6 +101,27 @@ def test_drawer_front_set_into_a_desk_is_part_of_it():
     assert JUDGE.relate(drawer, desk).relation == "a part of b"
 
 
+def test_a_drawer_front_thickened_by_depth_noise_is_still_part_of_its_cabinet():
+    """The office's filing-cabinet drawers as fused: a 3 cm front on the cabinet's min-y face,
+    seen from a few metres, its points spread +-8 cm across the face (Gaussian depth noise, a few
+    outliers 20 cm out). Its box is a 30 cm slab, thicker than the rule allows; the middle half of
+    its points is not. Without the noise handling it was judged "in" the cabinet."""
+    rng = np.random.default_rng(5)
+    cabinet = summary(1, box_surface([0.0, 0.0, 0.0], [0.46, 0.6, 0.65]))
+    front = box_surface([0.01, -0.03, 0.05], [0.45, 0.0, 0.34], spacing=0.008)
+    front[:, 1] += rng.normal(0.0, 0.05, len(front))
+    front[: len(front) // 50, 1] -= 0.2
+    drawer = summary(2, front)
+    extent = drawer.points.max(axis=0) - drawer.points.min(axis=0)
+    assert extent[1] > 0.15 * 0.6  # the box alone would fail the thickness test
+    answer = JUDGE.relate(drawer, cabinet)
+    assert answer.relation == "a part of b", answer.reason
+    assert "min-y side face" in answer.reason
+    # Thick for real (a 25 cm box standing against the cabinet) it is no part.
+    crate = summary(3, box_surface([0.05, -0.25, 0.0], [0.4, 0.0, 0.3]))
+    assert JUDGE.relate(crate, cabinet).relation != "a part of b"
+
+
 def test_thin_item_lying_on_a_counter_by_its_front_edge_is_on_not_part_of():
     counter = summary(1, box_surface([0.0, 0.0, 0.0], [1.0, 0.6, 0.9]))
     remote = summary(2, box_surface([0.3, 0.54, 0.9], [0.5, 0.59, 0.92], spacing=0.005))

@@ -4,11 +4,14 @@
 from the two objects' map-frame points and axis-aligned boxes, z up. The rules, tried in this
 order (the first that holds wins, a before b at each step):
 
-1. part of: a is a thin attachment on a vertical face of b. Along a horizontal axis, a's box
-   lies within `flush_tolerance_m` of one of b's side faces (outside it like a handle standing
-   off a fridge door, or just inside it like a drawer front set into a desk), a is at most
-   `part_thickness_ratio` as thick as b along that axis, a's extent along the two other axes
-   lies within b's (expanded by the tolerance), a reaches below b's top (it hangs on the side
+1. part of: a is a thin attachment on a vertical face of b. Along a horizontal axis, the middle
+   of a's points (`part_core_percentiles`: depth noise spreads a thin front into a slab) lies
+   within `flush_tolerance_m` of one of b's side faces (b's `bottom_percentile` or
+   `top_percentile` along that axis; outside it like a handle standing off a fridge door, or
+   just inside it like a drawer front set into a desk), that middle is at most
+   `part_thickness_ratio` as thick as b's box along that axis, a's extent along the two other
+   axes (between the same percentiles) lies within b's box (expanded by the tolerance), a
+   reaches below b's top (it hangs on the side
    rather than lying on the top near an edge), and a's points touch b's (within the contact
    distance). Limits: an attachment on top of b (a lamp's shade) or one that sticks out beyond
    b's outline is not found; a thin, separate object pushed flush against a cabinet's side (a
@@ -93,8 +96,15 @@ class GeometricRuleConfig:
     """a's thickness across b's side face, as a share of b's extent along that axis, at most this for "a part of b"."""
     contact_distance_m: float = 0.02
     """Points of a and b this close, metres, touch (part-of needs contact)."""
+    part_core_percentiles: tuple[float, float] = (25.0, 75.0)
+    """For "a part of b", a's thickness across b's face and its place against it are measured between
+    these percentiles of a's points: depth noise and drift thicken a thin front seen from a few
+    metres into a slab 20-30 cm deep (the office's filing-cabinet drawers), its middle half stays thin."""
 
     def __post_init__(self) -> None:
+        low, high = self.part_core_percentiles
+        if not 0.0 <= low < high <= 100.0:
+            raise ConfigError(f"GeometricRuleConfig.part_core_percentiles must satisfy 0 <= low < high <= 100, got {self.part_core_percentiles}")
         for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
@@ -272,16 +282,19 @@ class GeometricRelationJudge(RelationJudge):
         # Something lying on b's top near its edge (a remote by a counter's front) is "on", not a part.
         if distance > cfg.contact_distance_m or a.lo[2] >= b.hi[2] - tol:
             return ""
+        core_lo, core_hi = np.percentile(a.points, cfg.part_core_percentiles, axis=0)
+        outline_lo, outline_hi = np.percentile(a.points, (cfg.bottom_percentile, cfg.top_percentile), axis=0)
         for axis in (0, 1):
-            thickness = float(a.extent[axis])
+            thickness = float(core_hi[axis] - core_lo[axis])
             if thickness > cfg.part_thickness_ratio * float(b.extent[axis]):
                 continue
             others = [k for k in range(3) if k != axis]
-            within = all(a.lo[k] >= b.lo[k] - tol and a.hi[k] <= b.hi[k] + tol for k in others)
+            within = all(outline_lo[k] >= b.lo[k] - tol and outline_hi[k] <= b.hi[k] + tol for k in others)
             if not within:
                 continue
-            for side, plane in (("min", b.lo[axis]), ("max", b.hi[axis])):
-                gap = _interval_gap(float(a.lo[axis]), float(a.hi[axis]), float(plane))
+            face_lo, face_hi = np.percentile(b.points[:, axis], (cfg.bottom_percentile, cfg.top_percentile))
+            for side, plane in (("min", face_lo), ("max", face_hi)):
+                gap = _interval_gap(float(core_lo[axis]), float(core_hi[axis]), float(plane))
                 if gap <= tol:
                     name = "xyz"[axis]
                     return (f"part-whole: {a.id} is flush with the {side}-{name} side face of {b.id} "

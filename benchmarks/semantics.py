@@ -1,106 +1,266 @@
-"""Benchmark of the semantics stage across synthetic worlds: the full method against the passive
-baseline and the ablations, each on the same fused objects.
+"""The semantics study: a simulated VLM calibrated to two published figures, then the method's
+modes predicted on worlds the calibration never saw.
 
-    python -m benchmarks.semantics [--runs office:7 office:3 kitchen:7 ...] [--keep DIR]
+    python -m benchmarks.semantics calibrate [--worlds office:7 living_room:7 kitchen:7] [--keep DIR]
+    python -m benchmarks.semantics predict   [--worlds office:3 ...] [--keep DIR] [--jobs 2]
+    python -m benchmarks.semantics sweep     [--worlds office:3 living_room:3 kitchen:3] [--keep DIR]
 
-Each run is `rag3dsg demo` for one (scene, seed): one lap rendered at 3 Hz, recorded by the edge
-agent, mapped with the simulated segmenter; then the semantics stage (simulated VLM) is run once
-per `--semantics.mode` on that run's fused objects and scored against the world's ground truth.
-One more column, "cg_style", maps the same capture again with the ConceptGraphs-style
-fixed-voxel fusion (2.5 cm) and captions it passively: the paper's duplicate comparison is
-against ConceptGraphs, whose mapping differs, while the passive mode shares our mapping.
-The demo's own check (tests/test_demo.py) covers one world, office seed 7; this spreads the
-claim over several, since a single lap of one world is a small sample (about 45 valid nodes: one
-node is 2 points of precision). Nothing here is a pass/fail test; figures go into BENCHMARKS.md.
-A run takes about 3-4 minutes on two cores.
+Every world is one `rag3dsg demo` lap of a (scene, seed), mapped once with the simulated segmenter
+and kept under --keep (reused when it is there); the semantics stage then runs once per mode on
+the same fused objects with the simulated VLM (backend/simulated/vlm.py) and is scored by the
+shared scorer (backend/eval/scoring.py: strict and lenient node precision, one-to-one F1).
+
+- `calibrate` fits the VLM's two fitted parameters (`FITTED`) so that, averaged over the
+  calibration worlds, the passive mode and the re-shot-only mode reach the paper's Table 1
+  figures for them (`TARGETS`, SceneFun3D object R@3 with GPT-4o, taken here as strict node
+  precision). Nothing else is fitted: the method and its other modes never enter the fit.
+- `predict` runs every mode, and the ConceptGraphs-style pipeline, on the held-out worlds and
+  reports each figure's mean with a 95 % confidence interval over worlds (Student's t), and the
+  paired margin full - passive the same way.
+- `sweep` moves each parameter that was not fitted to the ends of a plausible range (`SWEEP`),
+  one at a time, and reports the margin full - passive for each: how much the result depends on
+  choices nobody measured.
+
+Every figure here comes from a simulated VLM; BENCHMARKS.md reports them as such.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import statistics
+import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
+from multiprocessing import get_context
 from pathlib import Path
 
-from backend.demo import DemoConfig, demo_build_config, run_demo
-from backend.baselines import conceptgraphs_style, score_semantics_modes
-from backend.export.objects import load_objects
-from backend.semantics.stage import MODES
-from backend.simulated.truth import SimulationTruth
 from benchmarks.machine import describe_machine
 
-DEFAULT_RUNS = ("office:7", "office:3", "living_room:7", "kitchen:7", "kitchen:11")
+CALIBRATION_WORLDS = ("office:7", "living_room:7", "kitchen:7")
+HELD_OUT_WORLDS = ("office:3", "office:11", "office:19", "living_room:3", "living_room:11", "living_room:19",
+                   "kitchen:3", "kitchen:11", "kitchen:19")
+SWEEP_WORLDS = ("office:3", "living_room:3", "kitchen:3")
+TARGETS = {"passive": 0.677, "reshot_only": 0.594}
+"""The paper's Table 1 (SceneFun3D, object R@3, GPT-4o): passive VLM 67.7, re-shot VLM alone 59.4."""
+FITTED = {"passive": ("centre_sigma", 0.06, 1.5), "reshot_only": ("isolation_cost", 0.0, 1.0)}
+"""Target mode -> (the parameter fitted to it, the bracket searched; the figure falls as it grows).
+Passive reads camera crops, where other objects share the view and how much the middle of the
+picture counts decides which object is named; the re-shot reads renders, which show the object
+alone on a blank background. (Fitting the fill exponent instead cannot reach both figures: the
+re-shot's figure needs an exponent near 5, at which the holes occluders leave in crops hold
+passive at 0.65 or below, whatever the centre weighting.)"""
+SWEEP = {
+    "recognition_half_px": (25.0, 400.0),
+    "fill_exponent": (0.0, 4.0),
+    "context_full_share": (0.1, 0.6),
+    "base_error_prob": (0.0, 0.15),
+    "clutter_exponent": (0.5, 2.0),
+    "foreground_min_fraction": (0.05, 0.3),
+    "silhouette_radius_px": (1, 6),
+    "unsure_share": (0.0, 0.6),
+    "part_whole_share": (0.0, 0.6),
+    "context_pull": (0.0, 1.0),
+}
+"""The parameters set by hand, each with the low and high end of the range swept."""
+STUDY_MODES = ("full", "passive", "reshot_only", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+         11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093}
+"""Student's t, two-sided 95 %, by degrees of freedom."""
 
 
 @dataclass
-class ModeScore:
-    node_precision: float
-    valid_nodes: int
-    duplicates: int
-    strict_precision: float
-    """The shared scorer's (backend/eval/scoring.py): broad names do not count, abstentions do (as misses)."""
+class Score:
+    strict: float
+    """Strict node precision (broad names do not count; abstentions count as misses)."""
+    lenient: float
+    """Node precision under the lenient rule (broader names count)."""
     f1: float
-    """The shared scorer's one-to-one F1 over the objects the capture showed (duplicates count against it)."""
+    """One-to-one F1 over the objects the capture showed (duplicates count against it)."""
 
 
-def _mode_score(m) -> ModeScore:
-    return ModeScore(m.node_precision, m.valid_nodes, m.duplicates, m.strict["node_precision"], m.strict["f1"])
+def world_dir(root: Path, spec: str) -> Path:
+    scene, seed = spec.split(":")
+    return root / f"{scene}-{seed}"
 
 
-def score_modes(run_dir: Path) -> dict[str, ModeScore]:
-    """Every semantics mode on the fused objects of one demo run."""
-    objects = load_objects(run_dir / "build")
-    scores = score_semantics_modes(objects, SimulationTruth.load(run_dir / "build", run_dir / "capture", objects))
-    return {mode: _mode_score(m) for mode, m in scores.items()}
+def prepare_world(root: Path, spec: str) -> Path:
+    """The demo run of one world under `root`, made once (its semantics in passive mode, the cheapest:
+    only the fused objects are used)."""
+    from backend.demo import DemoConfig, run_demo
+
+    out = world_dir(root, spec)
+    done = out / "mapped"
+    if not done.exists():
+        scene, seed = spec.split(":")
+        config = DemoConfig(out=out, scene=scene, seed=int(seed))
+        config.build.semantics.mode = "passive"
+        started = time.perf_counter()
+        run_demo(config)
+        done.write_text("the demo run finished; its fused objects are in build/\n", encoding="utf-8")
+        print(f"{spec}: mapped in {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+    return out
 
 
-def score_conceptgraphs_style(run_dir: Path) -> ModeScore:
-    """The same capture mapped with the fixed-voxel baseline and captioned passively."""
+_LOADED: dict[Path, tuple] = {}
+"""A worker's loaded worlds: run directory -> (objects, truth)."""
+
+
+def _world(run_dir: Path):
+    from backend.export.objects import load_objects
+    from backend.simulated.truth import SimulationTruth
+
+    if run_dir not in _LOADED:
+        objects = load_objects(run_dir / "build")
+        _LOADED[run_dir] = (objects, SimulationTruth.load(run_dir / "build", run_dir / "capture", objects))
+    return _LOADED[run_dir]
+
+
+def score_world(job: tuple[Path, dict, tuple[str, ...]]) -> dict[str, Score]:
+    """Modes of one world under one VLM setting ("cg_style": the ConceptGraphs-style pipeline)."""
+    from backend.baselines import conceptgraphs_style, score_semantics_modes
+    from backend.demo import demo_build_config
+    from backend.simulated.configs import SimulatedVlmConfig
+
+    run_dir, vlm_fields, modes = job
     config = demo_build_config()
-    config.capture = run_dir / "capture"
-    metrics = conceptgraphs_style(config, run_dir / "cg_style").metrics
-    return _mode_score(metrics)
+    config.providers.vlm = SimulatedVlmConfig(**vlm_fields)
+    out: dict[str, Score] = {}
+    semantic_modes = [m for m in modes if m != "cg_style"]
+    if semantic_modes:
+        objects, truth = _world(run_dir)
+        for mode, m in score_semantics_modes(objects, truth, config, modes=semantic_modes).items():
+            out[mode] = Score(m.strict["node_precision"], m.strict["lenient_precision"], m.strict["f1"])
+    if "cg_style" in modes:
+        config.capture = run_dir / "capture"
+        m = conceptgraphs_style(config, run_dir / "cg_style").metrics
+        out["cg_style"] = Score(m.strict["node_precision"], m.strict["lenient_precision"], m.strict["f1"])
+    return out
 
 
-def print_table(table: dict[str, dict[str, ModeScore]], columns: list[str], cell, margin_of) -> None:
-    """One markdown row per world: `cell(score)` per column, then full - passive by `margin_of`."""
-    print("| world | " + " | ".join(columns) + " | full - passive |")
-    print("|---|" + "---|" * (len(columns) + 1))
-    for spec, scores in table.items():
-        margin = margin_of(scores["full"]) - margin_of(scores["passive"])
-        print(f"| {spec} | " + " | ".join(cell(scores[m]) for m in columns) + f" | {100 * margin:+.1f} |")
+class Study:
+    """Worlds on disk and a pool of workers that score them."""
+
+    def __init__(self, root: Path, worlds: list[str], jobs: int) -> None:
+        self.root, self.worlds = root, worlds
+        self.dirs = [prepare_world(root, spec) for spec in worlds]
+        self.pool = get_context("fork").Pool(jobs) if jobs > 1 else None
+
+    def score(self, vlm_fields: dict, modes: tuple[str, ...]) -> list[dict[str, Score]]:
+        jobs = [(d, vlm_fields, modes) for d in self.dirs]
+        return self.pool.map(score_world, jobs) if self.pool else [score_world(j) for j in jobs]
+
+    def mean(self, vlm_fields: dict, mode: str) -> float:
+        return statistics.mean(s[mode].strict for s in self.score(vlm_fields, (mode,)))
+
+
+def mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (t over the values)."""
+    mean = statistics.mean(values)
+    if len(values) < 2:
+        return mean, math.nan
+    return mean, T_975[min(len(values) - 1, max(T_975))] * statistics.stdev(values) / math.sqrt(len(values))
+
+
+def fit_one(study: Study, fields: dict, mode: str, steps: int) -> tuple[float, float]:
+    """Bisection of FITTED[mode]'s parameter (the figure falls as it grows) towards TARGETS[mode]."""
+    name, low, high = FITTED[mode]
+    best = (fields[name], study.mean(fields, mode))
+    for _ in range(steps):
+        middle = (low + high) / 2.0
+        value = study.mean({**fields, name: middle}, mode)
+        print(f"  {mode}: {name} = {middle:.4g} -> {value:.3f} (target {TARGETS[mode]:.3f})", file=sys.stderr, flush=True)
+        if abs(value - TARGETS[mode]) < abs(best[1] - TARGETS[mode]):
+            best = (middle, value)
+        low, high = (middle, high) if value > TARGETS[mode] else (low, middle)
+    return best
+
+
+def calibrate(study: Study, rounds: int, steps: int) -> dict:
+    from backend.simulated.configs import SimulatedVlmConfig
+
+    fields = asdict(SimulatedVlmConfig())
+    for r in range(rounds):
+        for mode in TARGETS:
+            name = FITTED[mode][0]
+            fields[name], _ = fit_one(study, fields, mode, steps)
+    final = {mode: [s[mode].strict for s in study.score(fields, (mode,))] for mode in TARGETS}
+    return {"fitted": {FITTED[m][0]: fields[FITTED[m][0]] for m in TARGETS},
+            "per_world": {m: dict(zip(study.worlds, v)) for m, v in final.items()},
+            "mean": {m: statistics.mean(v) for m, v in final.items()}, "targets": TARGETS}
+
+
+def predict(study: Study) -> dict:
+    scores = study.score({}, (*STUDY_MODES, "cg_style"))
+    table = {}
+    for mode in (*STUDY_MODES, "cg_style"):
+        table[mode] = {metric: mean_ci([getattr(s[mode], metric) for s in scores]) for metric in ("strict", "lenient", "f1")}
+    margins = {metric: mean_ci([getattr(s["full"], metric) - getattr(s["passive"], metric) for s in scores])
+               for metric in ("strict", "lenient", "f1")}
+    per_world = {spec: {m: asdict(s[m]) for m in s} for spec, s in zip(study.worlds, scores)}
+    return {"table": table, "margin_full_minus_passive": margins, "per_world": per_world}
+
+
+def sweep(study: Study) -> dict:
+    def margin(fields: dict) -> float:
+        scores = study.score(fields, ("full", "passive"))
+        return statistics.mean(s["full"].strict - s["passive"].strict for s in scores)
+
+    results = {"default": margin({})}
+    for name, (low, high) in SWEEP.items():
+        results[name] = {str(low): margin({name: low}), str(high): margin({name: high})}
+        print(f"  {name}: {results[name]}", file=sys.stderr, flush=True)
+    values = [results["default"], *(v for name in SWEEP for v in results[name].values())]
+    results["range"] = [min(values), max(values)]
+    return results
+
+
+def _print_prediction(result: dict, worlds: list[str]) -> None:
+    print(f"\nHeld-out worlds ({len(worlds)}): {', '.join(worlds)}. Mean ± 95 % CI over worlds.\n")
+    print("| mode | strict precision | lenient precision | F1 |")
+    print("|---|---|---|---|")
+    for mode, row in result["table"].items():
+        print(f"| {mode} | " + " | ".join(f"{m:.3f} ± {h:.3f}" for m, h in row.values()) + " |")
+    m = result["margin_full_minus_passive"]
+    print("| full - passive (paired) | " + " | ".join(f"{100 * v:+.1f} ± {100 * h:.1f} pts" for v, h in m.values()) + " |")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="scene:seed pairs")
-    parser.add_argument("--keep", type=Path, default=None, help="keep each run's outputs under this directory")
+    parser.add_argument("step", choices=("calibrate", "predict", "sweep"))
+    parser.add_argument("--worlds", nargs="+", default=None, help="scene:seed pairs (default: the step's own list)")
+    parser.add_argument("--keep", type=Path, default=None, help="where the worlds' runs are kept and reused")
+    parser.add_argument("--jobs", type=int, default=2, help="worlds scored at once")
+    parser.add_argument("--rounds", type=int, default=2, help="calibrate: alternations between the two parameters")
+    parser.add_argument("--steps", type=int, default=6, help="calibrate: bisection steps per parameter and round")
+    parser.add_argument("--json", type=Path, default=None, help="also write the result here")
     args = parser.parse_args(argv)
+    default = {"calibrate": CALIBRATION_WORLDS, "predict": HELD_OUT_WORLDS, "sweep": SWEEP_WORLDS}[args.step]
+    worlds = list(args.worlds or default)
+    if args.step != "calibrate" and set(worlds) & set(CALIBRATION_WORLDS):
+        parser.error(f"{sorted(set(worlds) & set(CALIBRATION_WORLDS))} were used for calibration: predict on other worlds")
+    root = args.keep or Path(tempfile.mkdtemp(prefix="rag3dsg-semantics-study-"))
     print(describe_machine())
-    root = args.keep or Path(tempfile.mkdtemp(prefix="rag3dsg-bench-semantics-"))
-    table: dict[str, dict[str, ModeScore]] = {}
-    for spec in args.runs:
-        scene, seed = spec.split(":")
-        out = root / f"{scene}-{seed}"
-        started = time.perf_counter()
-        _, result = run_demo(DemoConfig(out=out, scene=scene, seed=int(seed)))
-        table[spec] = score_modes(out)
-        table[spec]["cg_style"] = score_conceptgraphs_style(out)
-        mapping = result.metrics.get("mapping", {})
-        print(f"{spec}: {result.metrics['objects']} objects, recall {mapping.get('recall', float('nan')):.3f}, "
-              f"mapping duplicates {mapping.get('duplicates')}, {time.perf_counter() - started:.0f} s", flush=True)
-    print()
-    columns = [*MODES, "cg_style"]
-    print_table(table, columns, lambda m: f"{m.node_precision:.3f} ({m.duplicates})", lambda m: m.node_precision)
-    means = {m: statistics.mean(table[s][m].node_precision for s in table) for m in columns}
-    print("| mean | " + " | ".join(f"{means[m]:.3f}" for m in columns)
-          + f" | {100 * (means['full'] - means['passive']):+.1f} |")
-    print("\nCells: node precision (valid-node duplicates). Outputs under", root)
-    print("\nThe same graphs by the shared scorer (as `rag3dsg eval` scores real captures):\n")
-    print_table(table, columns, lambda m: f"{m.strict_precision:.3f} / {m.f1:.3f}", lambda m: m.f1)
-    print("\nCells: strict node precision / one-to-one F1; the margin is in F1.")
+    started = time.perf_counter()
+    study = Study(root, worlds, args.jobs)
+    if args.step == "calibrate":
+        result = calibrate(study, args.rounds, args.steps)
+        print(json.dumps(result, indent=2))
+    elif args.step == "predict":
+        result = predict(study)
+        _print_prediction(result, worlds)
+    else:
+        result = sweep(study)
+        print(f"\nMargin full - passive (strict precision) with each parameter at the ends of its range, over "
+              f"{', '.join(worlds)}: default {100 * result['default']:+.1f} pts, range "
+              f"{100 * result['range'][0]:+.1f} to {100 * result['range'][1]:+.1f} pts")
+        for name in SWEEP:
+            print(f"| {name} | " + " | ".join(f"{k}: {100 * v:+.1f}" for k, v in result[name].items()) + " |")
+    print(f"\n{time.perf_counter() - started:.0f} s; worlds under {root}")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0
 
 

@@ -102,6 +102,23 @@ def test_the_passive_baseline_votes_over_names_only():
     assert unnamed.final_caption == "cup" and unnamed.reliability == 0.0
 
 
+def test_reshot_only_names_the_node_from_the_re_shot_alone():
+    """The paper's "re-shot VLM" row: no crop is captioned, the re-shot's answer is the caption, and
+    an abstaining re-shot falls back to mapping's label; RAG never runs."""
+    captioner = ScriptedCaptioner(["cup"], reshot_answer="bowl")
+    result = describe_object(cube_object(1, labels={"cup": 3}), providers(captioner),
+                             SemanticsConfig(mode="reshot_only"), HashTextEncoder())
+    assert result.final_caption == "bowl" and result.caption_rule == "re-shot alone"
+    assert [kind for kind, _ in captioner.queries] == ["reshot"] and result.crop_queries == []
+    abstaining = describe_object(cube_object(2, labels={"cup": 3}), providers(ScriptedCaptioner(["cup"], reshot_answer="object")),
+                                 SemanticsConfig(mode="reshot_only"), HashTextEncoder())
+    assert abstaining.final_caption == "cup" and abstaining.reliability == 0.0
+    both = ScriptedCaptioner(["cup"], reshot_answer="bowl", composite_answer="plate")
+    items = describe_objects([cube_object(3, x=0.0), cube_object(4, x=1.0)], providers(both),
+                             SemanticsConfig(mode="reshot_only"), HashTextEncoder())
+    assert [i.final_caption for i in items] == ["bowl", "bowl"] and {k for k, _ in both.queries} == {"reshot"}
+
+
 def test_a_rag_recaption_that_abstains_keeps_the_caption():
     # Two objects: the reliable one is the document; the other is re-captioned and the answer abstains.
     objects = [cube_object(1, x=0.0), cube_object(2, x=1.0)]

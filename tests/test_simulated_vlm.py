@@ -12,13 +12,15 @@ import pytest
 
 from backend.simulated.configs import SimulatedVlmConfig
 from backend.simulated.truth import SimulationTruth
-from backend.simulated.vlm import COLOR_WORDS, SimulatedBackgroundJudge, SimulatedCaptioner, read_query
+from backend.simulated.vlm import COLOR_WORDS, SimulatedBackgroundJudge, SimulatedCaptioner, read_query, showing
 from backend.simulated.world_labels import WorldLabeler, label_points
 from backend.types import FramePixels, ImageQuery
 from shared.sim.world import Appearance, Box, Cylinder, Relation, Room, World, WorldObject
 
 FLOOR, WALL, DESK, VASE, DRAWER, MUG, PLANT = 1, 2, 3, 4, 5, 6, 7
-QUIET = dict(modifier_prob=0.0, synonym_prob=0.0, part_whole_prob=0.0, random_error_prob=0.0, misleading_context_prob=0.0)
+QUIET = dict(modifier_prob=0.0, synonym_prob=0.0, base_error_prob=0.0, recognition_half_px=0.0, fill_exponent=0.0,
+             clutter_exponent=0.0, isolation_cost=0.0, context_pull=0.0)
+"""No confusion: every reading has clarity 1 and names its object's category."""
 
 
 def _box_object(i, category, synonyms, center, extent, color=(0.5, 0.5, 0.5), structural=False):
@@ -56,7 +58,8 @@ def _query(instance: np.ndarray, rgb=None, mask=None, kind="crop") -> ImageQuery
     stamp = next(_STAMPS)
     TRUTH.add_instance(stamp, instance)
     height, width = instance.shape
-    rgb = rgb if rgb is not None else np.zeros((height, width, 3), np.uint8)
+    # Textured pixels by default: a flat image shows nothing to the simulated VLM.
+    rgb = rgb if rgb is not None else np.random.default_rng(stamp).integers(0, 255, (height, width, 3), dtype=np.uint8)
     return ImageQuery(rgb=rgb, source=FramePixels(stamp, (0, 0, width, height)), mask=mask, kind=kind)
 
 
@@ -98,41 +101,117 @@ def test_dominant_instance_is_named_with_no_confusion():
     assert vlm.name == "simulated-vlm"
 
 
-def test_occluder_filling_the_crop_is_named_instead_of_the_masked_object():
-    world = _world()
-    crop = _crop({DESK: slice(0, 6), VASE: slice(6, 20)}, mask_of=DESK)  # the desk's crop, the vase in front
-    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(crop) == "vase"
-    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET, mask_only=True)).caption(crop) == "desk"
+def test_occluder_filling_the_crop_is_named_and_the_mask_is_not_read():
+    """A real VLM is not shown the segment's mask: the desk's crop with a vase in front is a vase."""
+    with_mask = _crop({DESK: slice(0, 6), VASE: slice(6, 20)}, mask_of=DESK)
+    without = ImageQuery(rgb=with_mask.rgb, source=with_mask.source, kind="crop")
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET))
+    assert vlm.caption(with_mask) == vlm.caption(without) == "vase"
 
 
-def test_mask_breaks_ties_then_smaller_id():
-    world, cfg = _world(), SimulatedVlmConfig(**QUIET)
-    assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=VASE), cfg).instance_id == VASE
-    assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}, mask_of=DESK), cfg).instance_id == DESK
+def test_the_middle_of_the_picture_decides_between_equal_areas():
+    cfg = SimulatedVlmConfig(**QUIET)
+    instance = np.full((20, 20), WALL, np.uint16)
+    instance[:, 0:8], instance[:, 8:16] = DESK, VASE  # 8 columns each; the vase is nearer the centre
+    assert _read(_crop({}, instance=instance), cfg).instance_id == VASE
+    assert _read(_crop({}, instance=instance[:, ::-1].copy()), cfg).instance_id == VASE
+    # Equal weights: the smaller id.
     assert _read(_crop({DESK: slice(0, 10), VASE: slice(10, 20)}), cfg).instance_id == DESK
 
 
 def test_objects_beat_the_room_behind_them_only_when_they_cover_enough():
-    world = _world()
-    wall_and_mug = _crop({WALL: slice(0, 17), MUG: slice(17, 20)})  # mug 15 % of the crop
+    instance = np.full((20, 20), WALL, np.uint16)
+    instance[:, 9:12] = MUG  # a central mug, 15 % of the picture
+    wall_and_mug = _crop({}, instance=instance)
     assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(wall_and_mug) == "mug"
-    strict = SimulatedVlmConfig(**QUIET, foreground_min_fraction=0.2)
+    strict = SimulatedVlmConfig(**QUIET, foreground_min_fraction=0.35)
     assert SimulatedCaptioner(TRUTH, strict).caption(wall_and_mug) == "wall"
-    nothing = _crop({})
-    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(nothing) == "nothing"
+    assert SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET)).caption(_crop({})) == "nothing"
 
 
-def test_composite_pools_both_halves_and_reports_agreement():
-    world, cfg = _world(), SimulatedVlmConfig(**QUIET)
-    # Left half (re-shot): the desk's points only, black around them; right half (crop): vase over desk.
-    instance = np.zeros((20, 20), np.uint16)
-    instance[:, 2:9], instance[:, 10:17] = DESK, VASE
-    instance[:, 10:12] = DESK
+def test_only_pixels_that_show_something_carry_their_label():
+    """A flat fill (one exact colour over at least flat_fill_min_fraction) shows nothing: a black
+    image reads as nothing, and a desk painted over in one colour leaves the mug beside it."""
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET))
+    crop = _crop({DESK: slice(0, 14), MUG: slice(14, 20)})
+    assert vlm.caption(crop) == "desk"
+    black = ImageQuery(rgb=np.zeros_like(crop.rgb), source=crop.source, kind="crop")
+    assert vlm.caption(black) == "nothing"
+    painted = crop.rgb.copy()
+    painted[:, 0:14] = (200, 30, 30)
+    assert vlm.caption(ImageQuery(rgb=painted, source=crop.source, kind="crop")) == "mug"
+    # The same paint over less than the threshold is no fill.
+    lenient = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET, flat_fill_min_fraction=0.9))
+    assert lenient.caption(ImageQuery(rgb=painted, source=crop.source, kind="crop")) == "desk"
+    np.testing.assert_array_equal(showing(painted, vlm.config)[:, :14], False)
+
+
+def test_a_crop_and_a_re_shot_with_the_same_pixels_get_the_same_answer(monkeypatch):
+    """One reading rule: the image's kind changes nothing, and read_image reads both, with the
+    captioner's own config."""
+    import backend.simulated.vlm as vlm_module
+
+    noisy = SimulatedVlmConfig(recognition_half_px=200.0, base_error_prob=0.3, synonym_prob=0.5, modifier_prob=0.5)
+    vlm = SimulatedCaptioner(TRUTH, noisy)
+    seen = []
+    real_read_image = vlm_module.read_image
+    monkeypatch.setattr(vlm_module, "read_image",
+                        lambda labels, rgb, world, config: seen.append(config) or real_read_image(labels, rgb, world, config))
+    for query in _varied_queries(40, DRAWER):
+        as_reshot = ImageQuery(rgb=query.rgb, source=query.source, kind="reshot")
+        assert vlm.caption(query) == vlm.caption(as_reshot)
+        assert vlm.caption(query, context="a desk") == vlm.caption(as_reshot, context="a desk")
+    assert len(seen) == 160 and all(c is noisy for c in seen)
+
+
+def test_clarity_follows_size_fill_and_share():
+    """Analytic: n showing pixels over n + half; the silhouette's share filled; the object's share of
+    the objects in view (a huge centre sigma makes the weights flat)."""
+    flat = dict(QUIET, centre_sigma=1e6)
+    instance = np.full((20, 20), WALL, np.uint16)
+    instance[2:12, 2:12] = DESK  # 100 pixels ...
+    instance[5:9, 5:9] = WALL  # ... with a 4 x 4 hole: 84 showing, silhouette 100
+    instance[14:18, 14:19] = MUG  # 20 pixels of another object
+    cfg = SimulatedVlmConfig(**{**flat, "recognition_half_px": 84.0, "fill_exponent": 1.0, "clutter_exponent": 1.0,
+                                "base_error_prob": 0.1, "silhouette_radius_px": 0})
+    reading = _read(_crop({}, instance=instance), cfg)
+    assert reading.instance_id == DESK and reading.pixels == 84
+    assert reading.fill == pytest.approx(0.84) and reading.share == pytest.approx(84 / 104)
+    assert reading.clarity == pytest.approx(0.9 * 0.5 * 0.84 * 84 / 104)
+    floor_only = _read(_crop({FLOOR: slice(0, 20)}), cfg)
+    assert floor_only.share == 1.0 and floor_only.fill == pytest.approx(1.0)
+
+
+def test_an_object_with_nothing_around_it_is_harder_to_recognise():
+    """context = 1 - isolation_cost * (1 - min(1, surroundings / context_full_share)): a desk on a
+    blank page (a render's background is a flat fill) loses the whole cost, one with a third of
+    the picture around it none, and one with a tenth around it a share."""
+    cfg = SimulatedVlmConfig(**{**QUIET, "isolation_cost": 0.4, "context_full_share": 0.3})
+    alone = np.zeros((20, 20), np.uint16)
+    alone[5:15, 5:15] = DESK
+    rgb = np.random.default_rng(3).integers(0, 255, (20, 20, 3), dtype=np.uint8)
+    rgb[alone == 0] = 255  # the renderer's white background
+    reading = _read(_query(alone, rgb=rgb, kind="reshot"), cfg)
+    assert reading.surroundings == 0.0 and reading.clarity == pytest.approx(0.6)
+    in_context = np.full((20, 20), WALL, np.uint16)
+    in_context[4:16, 3:17] = DESK  # 168 of 400 pixels: 58 % around it
+    assert _read(_crop({}, instance=in_context), cfg).clarity == pytest.approx(1.0)
+    tenth = np.full((20, 20), WALL, np.uint16)
+    tenth[:, 1:19] = DESK  # 10 % around it
+    assert _read(_crop({}, instance=tenth), cfg).clarity == pytest.approx(1 - 0.4 * (1 - 0.1 / 0.3))
+
+
+def test_a_composite_is_answered_from_its_clearer_half():
+    cfg = SimulatedVlmConfig(**{**QUIET, "fill_exponent": 2.0})
+    instance = np.zeros((20, 40), np.uint16)
+    instance[2:18, 2:18] = DESK
+    instance[2:18:2, 2:18] = 0  # the left half's desk is every other row: half its silhouette
+    instance[2:18, 22:38] = VASE
     composite = _crop({}, kind="composite", instance=instance)
     reading = _read(composite, cfg)
-    assert reading.instance_id == DESK and not reading.halves_agree
-    agreeing = _crop({DESK: slice(1, 19)}, kind="composite")
-    assert _read(agreeing, cfg).halves_agree
+    assert reading.instance_id == VASE and reading.fill == pytest.approx(1.0)
+    swapped = _crop({}, kind="composite", instance=np.concatenate([instance[:, 20:], instance[:, :20]], axis=1))
+    assert _read(swapped, cfg).instance_id == VASE
     with pytest.raises(ValueError, match="2 pixels wide"):
         _read(_crop({DESK: slice(0, 1)}, shape=(4, 1), kind="composite"), cfg)
 
@@ -159,11 +238,16 @@ def test_reshot_is_read_through_the_labels_of_fused_points():
 
 # -- the confusion model -----------------------------------------------------------------------
 
+MISREAD = dict(QUIET, base_error_prob=1.0, unsure_share=0.0)
+"""Every reading is a misreading (clarity 0) and none is an abstention."""
+
 
 def test_no_confusion_always_gives_the_category():
     vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**QUIET, seed=5))
     assert {vlm.caption(q) for q in _varied_queries(60, MUG)} == {"mug"}
-    assert {vlm.caption(q, context="a desk at (0.0, 0.0, 0.4)") for q in _varied_queries(30, DRAWER)} == {"drawer"}
+    # A clear reading (clarity 1) is never pulled by a context, whatever it names.
+    pulled = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "context_pull": 1.0}))
+    assert {pulled.caption(q, context="a desk; a potted plant") for q in _varied_queries(30, DRAWER)} == {"drawer"}
 
 
 def test_synonym_probability_one_gives_only_synonyms():
@@ -183,56 +267,46 @@ def test_modifier_is_the_nearest_colour_or_a_size_word():
 
 
 def test_part_whole_slips_follow_the_worlds_part_of_relations():
-    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**MISREAD, "part_whole_share": 1.0}))
     assert {vlm.caption(q) for q in _varied_queries(30, DRAWER)} == {"desk"}  # the whole for a part
     assert {vlm.caption(q) for q in _varied_queries(30, DESK)} == {"drawer"}  # a part for the whole
-    assert {vlm.caption(q) for q in _varied_queries(30, MUG)} == {"mug"}  # "on" is no part-whole relation
+    assert "mug" not in {vlm.caption(q) for q in _varied_queries(30, MUG)}  # "on" is no part-whole relation
 
 
-def test_context_naming_the_whole_corrects_the_slip():
+def test_misreadings_name_other_categories_of_the_world_or_abstain():
     world = _world()
-    slipping = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0}))
-    queries = _varied_queries(30, DRAWER)
-    assert {slipping.caption(q, context="There is a desk near the object.") for q in queries} == {"drawer"}
-    # A relevant context that does not name the whole only scales the slip down (here to 0).
-    scaled = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
-    assert {scaled.caption(q, context="a drawer nearby") for q in queries} == {"drawer"}
-    unrelated = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "part_whole_prob": 1.0, "context_error_scale": 0.0}))
-    assert {unrelated.caption(q, context="a potted plant nearby") for q in queries} == {"desk"}
-
-
-def test_random_errors_name_other_categories_of_the_world():
-    world = _world()
-    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 1.0}))
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**MISREAD, "part_whole_share": 0.0}))
     answers = [vlm.caption(q) for q in _varied_queries(80, MUG)]
     assert "mug" not in answers and set(answers) <= set(world.categories()) - {"mug"}
     assert len(set(answers)) >= 3
+    unsure = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**MISREAD, "unsure_share": 1.0}))
+    assert {unsure.caption(q) for q in _varied_queries(20, MUG)} == {"unidentified object"}
 
 
-def test_error_rate_matches_its_probability_and_agreeing_composites_lower_it():
-    world = _world()
-    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "random_error_prob": 0.4, "agreement_error_scale": 0.25}))
-    crops = _varied_queries(400, MUG)
-    wrong = np.mean([vlm.caption(q) != "mug" for q in crops])
-    assert wrong == pytest.approx(0.4, abs=0.07)
-    composites = [ImageQuery(rgb=q.rgb, source=q.source, kind="composite") for q in crops]
-    assert all(_read(q, vlm.config).halves_agree for q in composites)
-    wrong_composite = np.mean([vlm.caption(q) != "mug" for q in composites])
-    assert wrong_composite == pytest.approx(0.1, abs=0.05)
+def test_error_rate_matches_its_probability():
+    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "base_error_prob": 0.4, "unsure_share": 0.5}))
+    answers = [vlm.caption(q) for q in _varied_queries(400, MUG)]
+    assert np.mean([a != "mug" for a in answers]) == pytest.approx(0.4, abs=0.07)
+    assert np.mean([a == "unidentified object" for a in answers]) == pytest.approx(0.2, abs=0.06)
 
 
-def test_unrelated_context_may_be_echoed_but_relevant_context_is_not():
-    world = _world()
-    vlm = SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**{**QUIET, "misleading_context_prob": 1.0}))
-    queries = _varied_queries(20, MUG)
-    assert {vlm.caption(q, context="There is a potted plant near the object.") for q in queries} == {"potted plant"}
-    assert {vlm.caption(q, context="There is a desk near the object.") for q in queries} == {"mug"}  # mug on desk
-    assert {vlm.caption(q) for q in queries} == {"mug"}
+def test_a_context_pulls_unclear_readings_towards_what_it_names_right_or_wrong():
+    """context_pull * (1 - clarity) of the answers name a category the context mentions: a context
+    naming the object lowers the error rate, one naming something else raises it."""
+    cfg = SimulatedVlmConfig(**{**QUIET, "base_error_prob": 0.5, "unsure_share": 0.0, "context_pull": 0.8})
+    vlm = SimulatedCaptioner(TRUTH, cfg)
+    queries = _varied_queries(300, MUG)
+    alone = np.mean([vlm.caption(q) != "mug" for q in queries])
+    right = np.mean([vlm.caption(q, context="a coffee mug") != "mug" for q in queries])
+    wrong = [vlm.caption(q, context="a potted plant") for q in queries]
+    assert alone == pytest.approx(0.5, abs=0.08)
+    assert right == pytest.approx(0.5 * (1 - 0.4), abs=0.08)  # the pull (0.4) always lands on the mug
+    assert np.mean([a == "potted plant" for a in wrong]) == pytest.approx(0.4 + 0.6 * 0.5 / 5, abs=0.08)
+    assert np.mean([a != "mug" for a in wrong]) > alone
 
 
 def test_same_query_same_answer_and_seeds_matter():
-    world = _world()
-    noisy = dict(modifier_prob=0.5, synonym_prob=0.5, part_whole_prob=0.3, random_error_prob=0.3)
+    noisy = dict(modifier_prob=0.5, synonym_prob=0.5, base_error_prob=0.4)
     queries = _varied_queries(40, DRAWER)
     first = [SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in queries]
     again = [SimulatedCaptioner(TRUTH, SimulatedVlmConfig(**noisy, seed=1)).caption(q) for q in reversed(queries)]
@@ -245,7 +319,6 @@ def test_same_query_same_answer_and_seeds_matter():
 
 
 def test_real_data_is_refused():
-    world = _world()
     real = ImageQuery(rgb=np.zeros((8, 8, 3), np.uint8), mask=np.ones((8, 8), bool))
     with pytest.raises(ValueError, match="only on captures of the synthetic world"):
         SimulatedCaptioner(TRUTH).caption(real)
@@ -257,7 +330,6 @@ def test_real_data_is_refused():
 
 
 def test_background_judge_reads_the_dominant_instance():
-    world = _world()
     judge = SimulatedBackgroundJudge(TRUTH)
     assert judge.is_background(_crop({WALL: slice(0, 19), MUG: slice(19, 20)}), "a mug")  # 5 % mug: the wall
     assert judge.is_background(_crop({FLOOR: slice(0, 20)}), "a desk")
@@ -265,11 +337,13 @@ def test_background_judge_reads_the_dominant_instance():
     assert not judge.is_background(_crop({}), "nothing")
 
 
-def test_config_rejects_bad_probabilities():
+def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="synonym_prob"):
         SimulatedVlmConfig(synonym_prob=1.5)
-    with pytest.raises(ValueError, match="context_error_scale"):
-        SimulatedVlmConfig(context_error_scale=-0.1)
+    with pytest.raises(ValueError, match="recognition_half_px"):
+        SimulatedVlmConfig(recognition_half_px=-1.0)
+    with pytest.raises(ValueError, match="centre_sigma"):
+        SimulatedVlmConfig(centre_sigma=0.0)
 
 
 # -- labels of map points ----------------------------------------------------------------------
@@ -330,11 +404,9 @@ def test_a_drifted_copy_of_an_object_is_labelled_as_that_object():
         labeler.drift_offset(side, 999)
 
 
-# -- issue 16's negative control, recorded before the fix -----------------------------------------
+# -- issue 16's negative control ----------------------------------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="issue 16: the simulated VLM answers a re-shot from the side channel's labels "
-                                       "of the points it shows, whatever the pixels; a black render still reads as the object")
 def test_a_black_re_shot_is_not_read_as_the_object():
     from backend.mapping.objects import MapObject
     from backend.semantics.reshot import reshoot

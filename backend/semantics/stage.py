@@ -27,7 +27,9 @@ letters, digits and noun-phrase punctuation) or it is INVALID_CAPTION, whichever
 it: no text that is not a short noun phrase becomes a node's caption.
 
 `SemanticsConfig.mode` selects the paper's method ("full"), its passive baseline (captions of
-the top-3 crops, majority vote, no re-shot, no RAG) or one of the ablations: "no_reshot" (the
+the top-3 crops, majority vote, no re-shot, no RAG), "reshot_only" (the caption of the best
+re-shot alone: the paper's "re-shot VLM" row; no crop is captioned, and the background judge is
+shown the re-shot) or one of the ablations: "no_reshot" (the
 medoid crop caption is the reference and no re-shot image is made), "no_rag" (c_hat is final),
 "random_rag" (anchors drawn at random from the document), "no_uncertainty" (the document is a
 random half instead of the most reliable half).
@@ -57,8 +59,8 @@ from backend.semantics.uncertainty import (
 )
 from shared.errors import ConfigError
 
-Mode = Literal["full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty"]
-MODES: tuple[str, ...] = ("full", "passive", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
+Mode = Literal["full", "passive", "reshot_only", "no_reshot", "no_rag", "random_rag", "no_uncertainty"]
+MODES: tuple[str, ...] = ("full", "passive", "reshot_only", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
 
 
 @dataclass
@@ -66,7 +68,8 @@ class SemanticsConfig:
     """The semantics stage: which method or ablation, and its parameters."""
 
     mode: Mode = "full"
-    """"full" (the paper's method), "passive" (baseline) or an ablation: no_reshot, no_rag, random_rag, no_uncertainty."""
+    """"full" (the paper's method), "passive" (baseline), "reshot_only" (the re-shot's caption alone) or an
+    ablation: no_reshot, no_rag, random_rag, no_uncertainty."""
     crop_captions: int = 5
     """Captioned crops per object, the most confident first (the paper's top-k)."""
     passive_crops: int = 3
@@ -177,8 +180,27 @@ def _describe_passive(result: ObjectSemantics, obj: MapObject, captions: list[st
     result.best_crop = next(i for i, c in enumerate(captions) if normalize(c) == normalize(majority))
 
 
+def _describe_reshot_only(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig) -> ObjectSemantics:
+    """The best re-shot's caption is the node's; the background judge looks at the re-shot too."""
+    result = ObjectSemantics(obj.id, [], [])
+    result.reshot = reshoot(obj.points, obj.colors, prior_directions_of(obj.crops), config.reshot)
+    query = result.reshot.best.to_image_query(obj.id)
+    result.reshot_caption = _caption(providers, query)
+    if names_something(result.reshot_caption):
+        result.final_caption = result.consensus_caption = result.reshot_caption
+        result.reliability = 1.0
+        result.caption_rule = result.merge_rule = "re-shot alone"
+    else:
+        _fall_back_to_map_label(result, obj)
+    if config.prune_background:
+        result.is_background = providers.background.is_background(query, result.final_caption)
+    return result
+
+
 def describe_object(obj: MapObject, providers: SemanticProviders, config: SemanticsConfig, text_encoder) -> ObjectSemantics:
     """Captions, re-shot, uncertainty, consensus caption and background flag of one object."""
+    if config.mode == "reshot_only":
+        return _describe_reshot_only(obj, providers, config)
     k = config.passive_crops if config.mode == "passive" else config.crop_captions
     queries = crop_queries(obj, k)
     captions = [_caption(providers, q) for q in queries]
@@ -222,7 +244,7 @@ def describe_object(obj: MapObject, providers: SemanticProviders, config: Semant
 def rectify(semantics: Sequence[ObjectSemantics], objects: Sequence[MapObject], providers: SemanticProviders,
             config: SemanticsConfig) -> None:
     """Object-level RAG over all objects (in place): uncertain objects get re-captioned with context."""
-    if config.mode in ("passive", "no_rag"):
+    if config.mode in ("passive", "reshot_only", "no_rag"):
         return
     by_id = {o.id: o for o in objects}
     candidates = [RagCandidate(s.object_id, s.reliability, s.consensus_caption, by_id[s.object_id].center())

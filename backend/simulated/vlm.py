@@ -1,46 +1,49 @@
-"""A simulated VLM for captures of the synthetic world: it answers from the ground-truth labels
-under the image it is shown, through a configurable confusion model. It never runs on real data.
+"""A simulated VLM for captures of the synthetic world. It never runs on real data.
 
-What the simulated VLM "sees" (`read_query`): the ground-truth instance ids under every pixel of
-the image, looked up from the query's pixel source in the simulation's side channel
-(`backend.simulated.truth`), i.e. the WHOLE crop, not only the object's mask. A real VLM asked for "the
-central object in the image" names what fills the picture, so an occluder that covers most of a
-crop is named instead of the object the crop was cut for (the paper's Figure 1: a vase in front
-of a table). Two refinements keep it from naming the room behind every object:
-- Objects of interest beat the room's floor, walls and ceiling whenever the best of them covers
-  at least `foreground_min_fraction` of the labelled pixels (a VLM names the chair, not the wall
-  showing between its legs); otherwise the surface that covers most pixels is named.
-- Equal pixel counts are broken by the pixels inside the query's mask, then by the smaller id;
-  with `mask_only` the mask alone is read (when the query has one).
+It is blind to the method: it answers from what a real VLM would receive, the pixels of the image
+and the prompt's text, by one rule for every image, whichever stage asks. The only thing it adds
+is what a real VLM would know by looking: which object of the world each pixel shows. That comes
+from the simulation's side channel (`backend.simulated.truth`): the instance image under a
+camera crop, the labels of the rendered points under a re-shot (`backend.simulated.world_labels`).
 
-Re-shots (kind "reshot") are read the same way from their rendered instance image: the labels
-carried by the object's fused points (`backend.simulated.world_labels`), 0 where no point was
-splatted. Composites (kind "composite") follow the paper's layout, the re-shot on the left half
-and the best crop on the right half, at equal widths (the left `width // 2` columns are the
-re-shot); each half's pixel shares are added, so the instance that dominates both halves together
-is named.
+Reading an image (`read_image`, the same function for a crop, a re-shot and each half of a
+composite; the composite's prompt says it holds two pictures side by side, split at width // 2):
 
-The confusion model, applied to the dominant instance in this order, with one Generator seeded by
-the config seed and a hash of the query (its instance ids, mask, kind and context), so the same
-query always gets the same answer and re-runs and caches agree:
-1. random error (`random_error_prob`): the name of another category of the world;
-2. else a part-whole slip (`part_whole_prob`, only for objects in a "part of" relation of the
-   world): the whole is named for a part, or a part for the whole;
-3. synonym (`synonym_prob`): one of the named category's synonyms instead of its canonical name;
-4. modifier (`modifier_prob`): a colour word (from the object's albedo) or, for clearly small or
-   large objects, a size word, put in front.
+1. **What shows.** A pixel carries its object's label only where the image shows something: it
+   must have a label (0 where no object is, and where a renderer drew no point) and must not be
+   part of a flat fill, i.e. one exact colour (within `flat_fill_tolerance`) that covers at least
+   `flat_fill_min_fraction` of the image. A render's empty background, and a render replaced by a
+   black image, therefore show nothing.
+2. **What the image is of.** The prompt asks for the object in the middle of the picture, so
+   showing pixels are weighted by a Gaussian around the image centre (`centre_sigma`). The
+   dominant instance has the largest weight; objects of interest beat the room's floor, walls and
+   ceiling when the best of them holds at least `foreground_min_fraction` of the weight. The mask
+   of a crop's segment is not used: a real VLM is not shown it.
+3. **How clearly.** The probability of recognising the dominant instance is
+   `(1 - base_error_prob) * size * fill ** fill_exponent * share ** clutter_exponent * context`,
+   where size = n / (n + recognition_half_px) for its n showing pixels; fill = the share of its
+   silhouette (its pixels, closed by `silhouette_radius_px` and with holes filled) that its
+   pixels cover, so a sparse or holed view reads as one; share = its weight over the weight of
+   every object (not floor, walls or ceiling) that shows; context = 1 - isolation_cost * (1 -
+   min(1, s / context_full_share)) for the share s of the showing pixels that are something else
+   (what stands around it, the floor under it): an object shown with nothing around it, on a
+   blank page, is harder to recognise. A composite is answered from its clearer half.
 
-How the simulated VLM uses what it is given besides pixels (the paper's intent for object-level
-RAG and for the concatenated re-shot):
-- A composite whose two halves have the same dominant instance multiplies the random-error and
-  part-whole probabilities by `agreement_error_scale`: two views that agree are harder to misread.
-- A context (the caption of the nearest reliable object, with its position) is "relevant" when it
-  names the true object's category or that of an object related to it in the world (on, in, part
-  of, near). A relevant context multiplies the random-error and part-whole probabilities by
-  `context_error_scale`, and cancels any part-whole slip towards an object the context names: told
-  that a bookcase stands nearby, the VLM does not call the book it is shown a bookcase.
-- A context that names only unrelated objects (random retrieval) gives no help, and with
-  `misleading_context_prob` the VLM echoes the object it names (a context-induced hallucination).
+Answering, with one Generator seeded by the config seed and a hash of the image's pixels, their
+labels and the context (the same question always gets the same answer):
+- With a context (object-level RAG's nearby captions), the VLM names one of the world's categories
+  the context mentions with probability `context_pull * (1 - clarity)`, right or wrong: the less
+  clear the image, the more it leans on the hint.
+- Otherwise it names the dominant instance with probability `clarity`. A misreading is an "I am
+  not sure" answer (`unsure_share`, `unsure_caption`), else a part-whole slip where the world
+  relates the object to a part or a whole (`part_whole_share`), else another category of the world.
+- The name is the category or, with `synonym_prob`, a synonym; with `modifier_prob` a colour word
+  (from the object's albedo) or a size word goes in front.
+
+The free parameters and how they were set are in BENCHMARKS.md (issue 16's calibration):
+`centre_sigma` and `isolation_cost` are fitted so that the passive mode and the re-shot-only
+mode match the paper's two figures on the calibration worlds; the rest keep the defaults below
+and are swept for sensitivity.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from backend.simulated.configs import SimulatedVlmConfig
@@ -79,14 +83,22 @@ LARGE_OBJECT_M = 1.2
 """An object whose largest extent is over this many metres may be called "large"."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class Reading:
-    """What the simulated VLM sees in one query."""
+    """What the simulated VLM makes of one image (or one half of a composite)."""
 
     instance_id: int
-    """The dominant ground-truth instance, 0 when no pixel is labelled."""
-    halves_agree: bool = False
-    """Composite only: the re-shot half and the crop half have the same dominant instance."""
+    """The dominant ground-truth instance, 0 when nothing shows."""
+    pixels: int = 0
+    """Its showing pixels."""
+    share: float = 0.0
+    """Its centre weight over that of every object of interest that shows (1 for floor, walls, ceiling alone)."""
+    fill: float = 0.0
+    """The share of its silhouette its showing pixels cover."""
+    surroundings: float = 0.0
+    """The share of the showing pixels that are something else than it."""
+    clarity: float = 0.0
+    """Probability of recognising it (module docs, step 3)."""
 
 
 def labels_of(truth: SimulationTruth, query: ImageQuery, who: str) -> np.ndarray:
@@ -103,75 +115,100 @@ def labels_of(truth: SimulationTruth, query: ImageQuery, who: str) -> np.ndarray
     return np.asarray(labels).astype(np.int64, copy=False)
 
 
-def _shares(instance: np.ndarray, mask: np.ndarray | None) -> dict[int, tuple[float, int]]:
-    """Per labelled id: (fraction of the labelled pixels, pixels inside the mask)."""
-    ids, counts = np.unique(instance[instance > 0], return_counts=True)
-    total = counts.sum()
-    in_mask: dict[int, int] = {}
-    if mask is not None:
-        inside = np.asarray(mask, dtype=bool) & (instance > 0)
-        masked_ids, masked_counts = np.unique(instance[inside], return_counts=True)
-        in_mask = dict(zip(masked_ids.tolist(), masked_counts.tolist()))
-    return {int(i): (float(c) / total, in_mask.get(int(i), 0)) for i, c in zip(ids, counts)}
+def showing(rgb: np.ndarray, config: SimulatedVlmConfig) -> np.ndarray:
+    """H x W bool: pixels that are not part of a flat fill (module docs, step 1)."""
+    pixels = np.asarray(rgb).reshape(-1, 3)
+    packed = (pixels[:, 0].astype(np.int32) << 16) | (pixels[:, 1].astype(np.int32) << 8) | pixels[:, 2]
+    colours, counts = np.unique(packed, return_counts=True)
+    top = int(np.argmax(counts))
+    out = np.ones(len(pixels), dtype=bool)
+    if counts[top] >= config.flat_fill_min_fraction * len(pixels):
+        fill = np.array([colours[top] >> 16, (colours[top] >> 8) & 255, colours[top] & 255], dtype=np.int16)
+        out = np.abs(pixels.astype(np.int16) - fill).max(axis=1) > config.flat_fill_tolerance
+    return out.reshape(np.asarray(rgb).shape[:2])
 
 
-def _pick(shares: dict[int, tuple[float, int]], world: World, foreground_min_fraction: float) -> int:
-    """The dominant id of pooled shares: objects of interest first when they cover enough."""
-    if not shares:
-        return 0
+def centre_weights(shape: tuple[int, int], sigma: float) -> np.ndarray:
+    """A Gaussian around the image centre, sigma in half-widths and half-heights."""
+    height, width = shape
+    y = (np.arange(height) - (height - 1) / 2.0) / max(height / 2.0, 0.5)
+    x = (np.arange(width) - (width - 1) / 2.0) / max(width / 2.0, 0.5)
+    return np.exp(-0.5 * (y[:, None] ** 2 + x[None, :] ** 2) / sigma**2)
+
+
+def silhouette_fill(pixels: np.ndarray, radius_px: int) -> float:
+    """The share of the silhouette of `pixels` (closed by a disc, holes filled) that they cover."""
+    count = int(np.count_nonzero(pixels))
+    if count == 0:
+        return 0.0
+    mask = pixels.astype(np.uint8)
+    if radius_px > 0:
+        pad = radius_px + 1  # closing near the border must not be cut by it
+        mask = np.pad(mask, pad)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)[pad:-pad, pad:-pad]
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    silhouette = np.zeros_like(mask)
+    cv2.drawContours(silhouette, contours, -1, 1, thickness=cv2.FILLED)
+    return min(1.0, count / max(int(np.count_nonzero(silhouette | mask)), 1))
+
+
+def read_image(labels: np.ndarray, rgb: np.ndarray, world: World, config: SimulatedVlmConfig) -> Reading:
+    """The simulated VLM's reading of one picture whose pixels show `labels` (module docs, steps 1-3)."""
+    labels = np.asarray(labels).astype(np.int64, copy=False)
+    known = {o.id for o in world.objects}
+    unknown = sorted(set(np.unique(labels).tolist()) - known - {0})
+    if unknown:
+        raise ValueError(f"instance ids {unknown[:10]} are not objects of the {world.scene} world (seed {world.seed})")
+    visible = (labels > 0) & showing(rgb, config)
+    if not visible.any():
+        return Reading(0)
+    weights = centre_weights(labels.shape, config.centre_sigma)
+    ids, inverse = np.unique(labels[visible], return_inverse=True)
+    weight = np.bincount(inverse, weights=weights[visible])
     structural = {o.id for o in world.objects if o.structural}
-
-    def rank(i: int) -> tuple[float, int, int]:
-        share, masked = shares[i]
-        return (share, masked, -i)
-
-    best = max(shares, key=rank)
-    objects = [i for i in shares if i not in structural]
-    if objects and best in structural:
-        best_object = max(objects, key=rank)
-        total = sum(s for s, _ in shares.values())
-        if shares[best_object][0] >= foreground_min_fraction * total:
-            return best_object
-    return best
+    order = sorted(range(len(ids)), key=lambda k: (-weight[k], int(ids[k])))
+    best = order[0]
+    objects = [k for k in order if int(ids[k]) not in structural]
+    if objects and int(ids[best]) in structural and weight[objects[0]] >= config.foreground_min_fraction * weight.sum():
+        best = objects[0]
+    instance = int(ids[best])
+    object_weight = sum(weight[k] for k in objects)
+    share = 1.0 if instance in structural and not objects else float(weight[best] / max(object_weight, weight[best]))
+    own = visible & (labels == instance)
+    n = int(np.count_nonzero(own))
+    fill = silhouette_fill(own, config.silhouette_radius_px)
+    surroundings = 1.0 - n / int(np.count_nonzero(visible))
+    context = 1.0 - config.isolation_cost * (1.0 - min(1.0, surroundings / config.context_full_share))
+    clarity = (
+        (1.0 - config.base_error_prob)
+        * n / (n + config.recognition_half_px)
+        * fill**config.fill_exponent
+        * share**config.clutter_exponent
+        * context
+    )
+    return Reading(instance, n, share, fill, surroundings, float(clarity))
 
 
 def read_query(labels: np.ndarray, query: ImageQuery, world: World, config: SimulatedVlmConfig) -> Reading:
-    """The dominant ground-truth instance of a query whose pixels show `labels` (`labels_of`; see
-    the module docs for the rules)."""
-    instance = np.asarray(labels).astype(np.int64, copy=False)
-    mask = query.mask if query.mask is not None else None
-    if config.mask_only and mask is not None:
-        instance = np.where(np.asarray(mask, dtype=bool), instance, 0)
-    known = {o.id for o in world.objects}
-    unknown = sorted(set(np.unique(instance).tolist()) - known - {0})
-    if unknown:
-        raise ValueError(f"instance ids {unknown[:10]} are not objects of the {world.scene} world (seed {world.seed})")
+    """The reading of a query: of its image, or of the clearer half of a composite (ties: the left)."""
     if query.kind != "composite":
-        return Reading(_pick(_shares(instance, mask), world, config.foreground_min_fraction))
-    split = instance.shape[1] // 2
+        return read_image(labels, query.rgb, world, config)
+    split = query.rgb.shape[1] // 2
     if split == 0:
-        raise ValueError(f"a composite query must be at least 2 pixels wide, got width {instance.shape[1]}")
-    halves = []
-    for columns in (slice(0, split), slice(split, None)):
-        halves.append(_shares(instance[:, columns], None if mask is None else np.asarray(mask)[:, columns]))
-    pooled: dict[int, tuple[float, int]] = {}
-    for half in halves:
-        for i, (share, masked) in half.items():
-            previous = pooled.get(i, (0.0, 0))
-            pooled[i] = (previous[0] + share, previous[1] + masked)
-    left, right = (_pick(h, world, config.foreground_min_fraction) for h in halves)
-    return Reading(_pick(pooled, world, config.foreground_min_fraction), halves_agree=bool(left and left == right))
+        raise ValueError(f"a composite query must be at least 2 pixels wide, got width {query.rgb.shape[1]}")
+    halves = [read_image(labels[:, columns], query.rgb[:, columns], world, config)
+              for columns in (slice(0, split), slice(split, None))]
+    return halves[1] if halves[1].clarity > halves[0].clarity else halves[0]
 
 
-def query_seed(labels: np.ndarray, query: ImageQuery, seed: int, context: str | None) -> np.random.Generator:
-    """A Generator that depends only on the seed and the query's ground truth (`labels`), mask, kind and context."""
+def query_seed(labels: np.ndarray, rgb: np.ndarray, seed: int, context: str | None) -> np.random.Generator:
+    """A Generator that depends only on the seed, the image's labels and pixels, and the context."""
     digest = hashlib.blake2b(digest_size=16)
     instance = np.ascontiguousarray(np.asarray(labels).astype(np.uint32))
     digest.update(str(instance.shape).encode())
     digest.update(instance.tobytes())
-    if query.mask is not None:
-        digest.update(np.packbits(np.asarray(query.mask, dtype=bool)).tobytes())
-    digest.update(query.kind.encode())
+    digest.update(np.ascontiguousarray(rgb).tobytes())
     digest.update(b"\x00" + context.encode("utf-8") if context is not None else b"\x01")
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, *np.frombuffer(digest.digest(), dtype=np.uint32).tolist()])
 
@@ -182,8 +219,8 @@ def _mentions(text: str, names: list[str]) -> bool:
 
 
 class SimulatedCaptioner(Captioner):
-    """Simulated VLM captioner (synthetic world only): answers from the ground-truth labels under the
-    image through the confusion model of `SimulatedVlmConfig` (see the module docs). Refuses real data."""
+    """Simulated VLM captioner (synthetic world only): reads the image by the rule of the module
+    docs and answers through its confusion model. Refuses real data."""
 
     name = "simulated-vlm"
 
@@ -192,21 +229,20 @@ class SimulatedCaptioner(Captioner):
         self.world = world = truth.world
         self.config = config if config is not None else SimulatedVlmConfig()
         self._objects = {o.id: o for o in world.objects}
-        interest = world.objects_of_interest()
-        # One representative object per category, for random errors and echoes.
+        # One representative object per category, for misreadings and for names a context mentions.
         self._by_category: dict[str, WorldObject] = {}
-        for obj in sorted(interest, key=lambda o: o.id):
+        for obj in sorted(world.objects_of_interest(), key=lambda o: o.id):
             self._by_category.setdefault(obj.category, obj)
         self._part_whole: dict[int, list[int]] = {o.id: [] for o in world.objects}
-        self._related: dict[int, set[int]] = {o.id: set() for o in world.objects}
         for rel in world.relations:
-            if rel.subject not in self._objects or rel.object not in self._objects:
-                continue
-            self._related[rel.subject].add(rel.object)
-            self._related[rel.object].add(rel.subject)
-            if rel.relation == "part of":
+            if rel.relation == "part of" and rel.subject in self._objects and rel.object in self._objects:
                 self._part_whole[rel.subject].append(rel.object)
                 self._part_whole[rel.object].append(rel.subject)
+
+    def reading(self, image: ImageQuery) -> Reading:
+        """What the VLM makes of `image` (for review and tests)."""
+        labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")
+        return read_query(labels, image, self.world, self.config)
 
     def caption(self, image: ImageQuery, context: str | None = None) -> str:
         cfg = self.config
@@ -215,30 +251,23 @@ class SimulatedCaptioner(Captioner):
         if reading.instance_id == 0:
             return cfg.empty_caption
         truth = self._objects[reading.instance_id]
-        rng = query_seed(labels, image, cfg.seed, context)
-        error_scale = cfg.agreement_error_scale if reading.halves_agree else 1.0
-        mentioned: list[WorldObject] = []
-        relevant = False
+        rng = query_seed(labels, image.rgb, cfg.seed, context)
+        # Draw every decision in a fixed order, used or not, so one probability does not shift the others.
+        u_context, u_read, u_unsure, u_slip, u_synonym, u_modifier = rng.random(6)
+        mentioned = []
         if context is not None and context.strip():
             mentioned = [o for o in self._by_category.values() if _mentions(context, o.names())]
-            related_categories = {truth.category} | {self._objects[i].category for i in self._related[truth.id]}
-            relevant = any(o.category in related_categories for o in mentioned)
-            if relevant:
-                error_scale *= cfg.context_error_scale
-        # Draw every decision in a fixed order, used or not, so one probability does not shift the others.
-        u_echo, u_random, u_slip, u_synonym, u_modifier = rng.random(5)
-        named = truth
-        if mentioned and not relevant and u_echo < cfg.misleading_context_prob:
+        if mentioned and u_context < cfg.context_pull * (1.0 - reading.clarity):
             named = mentioned[int(rng.integers(len(mentioned)))]
-        elif u_random < cfg.random_error_prob * error_scale:
+        elif u_read < reading.clarity:
+            named = truth
+        elif u_unsure < cfg.unsure_share:
+            return cfg.unsure_caption
+        elif u_slip < cfg.part_whole_share and self._part_whole[truth.id]:
+            named = self._objects[self._part_whole[truth.id][int(rng.integers(len(self._part_whole[truth.id])))]]
+        else:
             others = [o for c, o in self._by_category.items() if c != truth.category]
-            if others:
-                named = others[int(rng.integers(len(others)))]
-        elif u_slip < cfg.part_whole_prob * error_scale and self._part_whole[truth.id]:
-            candidate = self._objects[self._part_whole[truth.id][int(rng.integers(len(self._part_whole[truth.id])))]]
-            # Told that the candidate stands nearby, the VLM does not call this object by its name.
-            if not (context and _mentions(context, candidate.names())):
-                named = candidate
+            named = others[int(rng.integers(len(others)))] if others else truth
         words = named.category
         if named.synonyms and u_synonym < cfg.synonym_prob:
             words = named.synonyms[int(rng.integers(len(named.synonyms)))]
@@ -260,9 +289,9 @@ class SimulatedCaptioner(Captioner):
 
 
 class SimulatedBackgroundJudge(BackgroundJudge):
-    """Simulated background judge (synthetic world only): background when the dominant ground-truth
-    instance under the image (read as by `SimulatedCaptioner`) is the room's floor, a wall or the
-    ceiling; the caption is ignored. Refuses real data."""
+    """Simulated background judge (synthetic world only): background when the dominant instance of
+    the image, read as by `SimulatedCaptioner`, is the room's floor, a wall or the ceiling; the
+    caption is ignored. Refuses real data."""
 
     name = "simulated-background"
 
@@ -274,5 +303,4 @@ class SimulatedBackgroundJudge(BackgroundJudge):
 
     def is_background(self, image: ImageQuery, caption: str) -> bool:
         labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")
-        reading = read_query(labels, image, self.world, self.config)
-        return reading.instance_id in self._structural
+        return read_query(labels, image, self.world, self.config).instance_id in self._structural

@@ -33,7 +33,7 @@ import statistics
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -55,16 +55,15 @@ passive at 0.65 or below, whatever the centre weighting.)"""
 SWEEP = {
     "recognition_half_px": (25.0, 400.0),
     "fill_exponent": (0.0, 4.0),
+    "clutter_exponent": (0.5, 2.0),
     "context_full_share": (0.1, 0.6),
     "base_error_prob": (0.0, 0.15),
-    "clutter_exponent": (0.5, 2.0),
-    "foreground_min_fraction": (0.05, 0.3),
-    "silhouette_radius_px": (1, 6),
     "unsure_share": (0.0, 0.6),
     "part_whole_share": (0.0, 0.6),
     "context_pull": (0.0, 1.0),
 }
-"""The parameters set by hand, each with the low and high end of the range swept."""
+"""The parameters set by hand, each with the low and high end of the range swept (the reading
+rule's foreground_min_fraction, flat-fill and silhouette settings are not swept)."""
 STUDY_MODES = ("full", "passive", "reshot_only", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
 T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
          11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093}

@@ -19,7 +19,7 @@ from shared.sim.world import Appearance, Box, Cylinder, Relation, Room, World, W
 
 FLOOR, WALL, DESK, VASE, DRAWER, MUG, PLANT = 1, 2, 3, 4, 5, 6, 7
 QUIET = dict(modifier_prob=0.0, synonym_prob=0.0, base_error_prob=0.0, recognition_half_px=0.0, fill_exponent=0.0,
-             clutter_exponent=0.0, isolation_cost=0.0, context_pull=0.0)
+             clutter_exponent=0.0, isolation_cost=0.0, context_pull=0.0, centre_sigma=0.6)
 """No confusion: every reading has clarity 1 and names its object's category."""
 
 

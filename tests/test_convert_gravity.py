@@ -130,6 +130,7 @@ def _level_error_deg(capture, frame_step: int = 10) -> float:
     return max(horizontal)[1] if horizontal else 90.0
 
 
+@pytest.mark.slow  # converts the 200 real frames, about 10 s
 def test_seven_scenes_comes_out_level(team_shared, tmp_path):
     src = team_shared / "data" / "7scenes-redkitchen"
     auto = convert("7scenes", src, tmp_path / "auto", ConvertConfig(frame_stride=2))

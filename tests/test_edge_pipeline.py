@@ -170,6 +170,7 @@ def _pose_record(capture_dir: Path) -> tuple[list[str], list[tuple[float, ...]]]
     return statuses, poses
 
 
+@pytest.mark.slow  # two full replays, about 15 s
 def test_a_replay_gives_the_same_poses_however_far_the_worker_lags(tmp_path, monkeypatch):
     """Odometry that arrives after the frame's max_wait_s (0.6 s LIO latency against 0.5 s) makes
     the decision depend on when the worker looks. A replay must not depend on the machine's load:

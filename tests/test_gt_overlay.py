@@ -105,6 +105,7 @@ def test_count_visible_rewrites_only_frames_visible(tmp_path: Path, monkeypatch:
     assert written == data
 
 
+@pytest.mark.slow  # converts the real kitchen's checked frames, about 10 s
 def test_gt_boxes_hold_depth_in_the_frames_they_were_checked_in(team_shared: Path, tmp_path: Path) -> None:
     """Each box was checked in frames where it holds >= 200 depth points (the file's `method`): on
     the capture `rag3dsg convert 7scenes` writes today, it still does in the checked frames."""

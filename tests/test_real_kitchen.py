@@ -58,6 +58,7 @@ def graph_without_run_paths(path: Path) -> str:
     return json.dumps(graph, sort_keys=True)
 
 
+@pytest.mark.slow  # converts the real kitchen and builds it twice, about 20 s
 def test_two_builds_of_the_same_real_capture_give_the_same_graph(kitchen_capture, team_shared, tmp_path):
     graphs = []
     for run in ("a", "b"):

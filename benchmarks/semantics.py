@@ -65,9 +65,6 @@ SWEEP = {
 """The parameters set by hand, each with the low and high end of the range swept (the reading
 rule's foreground_min_fraction, flat-fill and silhouette settings are not swept)."""
 STUDY_MODES = ("full", "passive", "reshot_only", "no_reshot", "no_rag", "random_rag", "no_uncertainty")
-T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
-         11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093}
-"""Student's t, two-sided 95 %, by degrees of freedom."""
 
 
 @dataclass
@@ -78,6 +75,11 @@ class Score:
     """Node precision under the lenient rule (broader names count)."""
     f1: float
     """One-to-one F1 over the objects the capture showed (duplicates count against it)."""
+
+    @classmethod
+    def of(cls, metrics) -> "Score":
+        """The shared scorer's figures of a simulated run's GraphMetrics (`metrics.strict`)."""
+        return cls(metrics.strict["node_precision"], metrics.strict["lenient_precision"], metrics.strict["f1"])
 
 
 def world_dir(root: Path, spec: str) -> Path:
@@ -131,11 +133,10 @@ def score_world(job: tuple[Path, dict, tuple[str, ...]]) -> dict[str, Score]:
     if semantic_modes:
         objects, truth = _world(run_dir)
         for mode, m in score_semantics_modes(objects, truth, config, modes=semantic_modes).items():
-            out[mode] = Score(m.strict["node_precision"], m.strict["lenient_precision"], m.strict["f1"])
+            out[mode] = Score.of(m)
     if "cg_style" in modes:
         config.capture = run_dir / "capture"
-        m = conceptgraphs_style(config, run_dir / "cg_style").metrics
-        out["cg_style"] = Score(m.strict["node_precision"], m.strict["lenient_precision"], m.strict["f1"])
+        out["cg_style"] = Score.of(conceptgraphs_style(config, run_dir / "cg_style").metrics)
     return out
 
 
@@ -160,7 +161,9 @@ def mean_ci(values: list[float]) -> tuple[float, float]:
     mean = statistics.mean(values)
     if len(values) < 2:
         return mean, math.nan
-    return mean, T_975[min(len(values) - 1, max(T_975))] * statistics.stdev(values) / math.sqrt(len(values))
+    from scipy.stats import t
+
+    return mean, float(t.ppf(0.975, len(values) - 1)) * statistics.stdev(values) / math.sqrt(len(values))
 
 
 def fit_one(study: Study, fields: dict, mode: str, steps: int) -> tuple[float, float]:

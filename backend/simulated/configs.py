@@ -91,7 +91,7 @@ class SimulatedEmbedderConfig:
 class SimulatedVlmConfig:
     """The simulated VLM's one reading rule and its confusion model (backend/simulated/vlm.py).
     `centre_sigma` and `isolation_cost` are fitted to two published figures (see
-    BENCHMARKS.md, "Calibrating the simulated VLM"); the others are set by hand and swept."""
+    BENCHMARKS.md, "Semantics: a method-blind simulated VLM, calibrated, then predicted"); the others are set by hand and swept."""
 
     kind: ClassVar[str] = "simulated"
 

@@ -239,11 +239,6 @@ class SimulatedCaptioner(Captioner):
                 self._part_whole[rel.subject].append(rel.object)
                 self._part_whole[rel.object].append(rel.subject)
 
-    def reading(self, image: ImageQuery) -> Reading:
-        """What the VLM makes of `image` (for review and tests)."""
-        labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")
-        return read_query(labels, image, self.world, self.config)
-
     def caption(self, image: ImageQuery, context: str | None = None) -> str:
         cfg = self.config
         labels = labels_of(self.truth, image, who=f"{self.name} ({type(self).__name__})")

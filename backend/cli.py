@@ -184,6 +184,29 @@ def eval_command(args: Sequence[str]) -> int:
     return 0
 
 
+def query_command(args: Sequence[str]) -> int:
+    from backend.graph.query import QueryConfig, describe, run_query
+
+    config = parse_cli(QueryConfig, list(args), prog="rag3dsg query",
+                       description="Rank a build run's nodes by a description in words (cosine similarity of "
+                                   "caption embeddings).")
+    result = run_query(config)
+    if result.note:
+        print(f"rag3dsg query: {result.note}", file=sys.stderr)
+    print("\n".join(describe(config, result)))
+    return 0
+
+
+def export_command(args: Sequence[str]) -> int:
+    from backend.export.graph_formats import ExportConfig, export_graph
+
+    config = parse_cli(ExportConfig, list(args), prog="rag3dsg export",
+                       description="Write a build run's scene graph as GraphML or networkx node-link JSON.")
+    out, graph, edges = export_graph(config)
+    print(f"wrote {out}: {len(graph.nodes)} nodes, {edges} edges ({config.format}; near in both directions)")
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "sim": (sim_command, "render a synthetic world's sensor streams and ground truth to a directory"),
     "convert": (convert_command, "convert 7-Scenes, TUM RGB-D, Replica or ScanNet data into a capture"),
@@ -192,6 +215,8 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
     "eval": (eval_command, "score a build run's scene graph against ground truth (world.json or a hand-checked YAML file)"),
+    "query": (query_command, "rank a build run's nodes by a description in words (\"something to sit on\")"),
+    "export": (export_command, "write a build run's scene graph as GraphML or networkx node-link JSON"),
 }
 
 

@@ -8,7 +8,7 @@
     semantics   per object: crop captions, re-shot, uncertainty, consensus caption, background
                 pruning; across objects: object-level RAG (backend/semantics/stage.py)
     edges       candidate pairs by the dynamic threshold -> relations (backend/graph/build.py)
-    graph       graph.json, metrics.json and the Rerun review
+    graph       graph.json, node_embeddings.npz (backend/graph/embeddings.py), metrics.json and the Rerun review
 
 `rag3dsg map CAPTURE --out RUN` runs the first four (`build_map`), `rag3dsg build CAPTURE --out
 RUN` all of them (`build_graph`); the resolved config is saved in RUN.
@@ -31,6 +31,7 @@ from backend.edges.geometric_rules import GeometricRuleConfig
 from backend.edges.judges import RelationJudgeConfig
 from backend.export.objects import save_objects
 from backend.graph.build import assemble_graph
+from backend.graph.embeddings import save_node_embeddings
 from backend.graph.scene_graph import SceneGraph
 from backend.ingest.capture_reader import CaptureReadStats, CaptureReaderConfig, CaptureReader
 from backend.ingest.posed_frame import PosedFrame
@@ -212,6 +213,8 @@ class ProvidersUsed:
     relations: RelationJudge
     clients: list
     """Every endpoint client, shared by the roles that use one."""
+    text_encoder: object = None
+    """The MiniLM encoder of the caption comparisons, reused for the node embeddings."""
 
     def roles(self) -> dict:
         return {**self.semantics.roles(), "relations": self.relations}
@@ -252,7 +255,7 @@ def run_semantics(objects: list[MapObject], config: BuildConfig, simulation: Sim
     t1 = time.perf_counter()
     edges = build_edges(objects, semantics, judge, config.edges, delta_sample=delta_sample)
     t2 = time.perf_counter()
-    return semantics, edges, ProvidersUsed(providers, judge, context.clients()), {"semantics": t1 - t0, "edges": t2 - t1}
+    return semantics, edges, ProvidersUsed(providers, judge, context.clients(), text_encoder), {"semantics": t1 - t0, "edges": t2 - t1}
 
 
 def _versions() -> dict[str, str]:
@@ -274,7 +277,7 @@ def _versions() -> dict[str, str]:
 
 def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] | None = None,
                 reader: CaptureReader | None = None) -> BuildResult:
-    """The whole backend on one capture; writes graph.json, metrics.json and graph.rrd into config.out.
+    """The whole backend on one capture; writes graph.json, node_embeddings.npz, metrics.json and graph.rrd into config.out.
     `reader`: frames from elsewhere (a live stream), as for build_map."""
     from backend.viz.rerun_graph import blueprint, log_graph
 
@@ -293,6 +296,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
         "versions": _versions(),
     })
     graph.save(out / "graph.json")
+    save_node_embeddings(graph, out, config.perception.embedder, config.models, providers.text_encoder)
     metrics = run_metrics(mapped, graph, providers, {**mapped.seconds_per_stage, **seconds})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n", encoding="utf-8")
     if viz is not None:

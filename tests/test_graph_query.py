@@ -72,6 +72,16 @@ def test_the_embedding_file_round_trips_and_knows_when_it_is_stale(tmp_path):
         assert set(data.files) == {"ids", "vectors", "texts", "encoder"}
 
 
+def test_a_graph_without_nodes_gets_an_empty_file_and_an_empty_ranking(tmp_path):
+    from backend.graph.scene_graph import SceneGraph
+
+    empty = SceneGraph([], [], {})
+    run = saved_run(tmp_path, empty)
+    stored = NodeEmbeddings.load(save_node_embeddings(empty, run, AppearanceLabelConfig(), ModelsConfig(), HashTextEncoder()))
+    assert stored.vectors.shape == (0, 384) and stored.matches(empty)
+    assert rank_nodes(empty, stored, np.ones(384)) == []
+
+
 def test_a_broken_embedding_file_is_a_one_line_error_and_an_empty_query_a_usage_error(tmp_path, capsys):
     run = saved_run(tmp_path)
     (run / NODE_EMBEDDINGS).write_bytes(b"not an npz")

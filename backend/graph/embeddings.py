@@ -170,8 +170,9 @@ class NodeEmbeddings:
 def embed_nodes(graph: SceneGraph, encoder: TextEncoding, spec: EncoderSpec) -> NodeEmbeddings:
     """Encode every node's text (see `node_text`); the spec's dim becomes the encoder's."""
     texts = [node_text(n) for n in graph.nodes]
-    vectors = np.asarray(encoder.encode(texts), dtype=np.float32).reshape(len(texts), -1)
+    vectors = np.asarray(encoder.encode(texts), dtype=np.float32)
     dim = vectors.shape[1] if texts else int(encoder.dim)
+    vectors = vectors.reshape(len(texts), dim)  # a graph without nodes still gets its (empty) file
     return NodeEmbeddings(np.array([n.id for n in graph.nodes], dtype=np.int64), vectors, texts, replace(spec, dim=dim))
 
 

@@ -235,11 +235,9 @@ class EdgePipeline:
         msg = messages.odometry(stamp, sample.frame_id, sample.child_frame_id, sample.pose,
                                 sample.linear_velocity, sample.angular_velocity)
         self._write("odometry", topics.LIO_ODOMETRY, msg, sample.host_receive_ns, stamp)
-        T_odom_base = sample.pose @ self.T_body_base
-        tf = messages.tf_message([
-            messages.transform_stamped(stamp, frames.MAP, frames.ODOM, self.T_map_odom),
-            messages.transform_stamped(stamp, frames.ODOM, frames.BASE_LINK, T_odom_base),
-        ])
+        T_odom_base = sample.pose @ self.T_body_base  # camera_init is odom, body is the IMU
+        tf = messages.tf_message([messages.transform_stamped(stamp, parent, child, pose)
+                                  for parent, child, pose in frames.moving_transforms(self.T_map_odom, T_odom_base)])
         self._write(None, topics.TF, tf, sample.host_receive_ns, stamp)
 
     def _camera_stamp(self, frame: ColorFrame | DepthFrame) -> int:
@@ -290,11 +288,8 @@ class EdgePipeline:
     def _write_static_tf(self) -> None:
         extrinsics = self.config.poses.extrinsics
         now = wall_clock_ns()  # a replay's timeline also starts at the wall clock's now
-        tf = messages.tf_message([
-            messages.transform_stamped(now, frames.BASE_LINK, frames.CAMERA_OPTICAL, extrinsics.T_base_camera()),
-            messages.transform_stamped(now, frames.BASE_LINK, frames.IMU, extrinsics.T_base_imu()),
-            messages.transform_stamped(now, frames.BASE_LINK, frames.LIDAR, extrinsics.T_base_lidar()),
-        ])
+        tf = messages.tf_message([messages.transform_stamped(now, parent, child, pose)
+                                  for parent, child, pose in frames.static_transforms(extrinsics)])
         self.recorder.write(topics.TF_STATIC, messages.encode(tf), now, now)
 
     def _maybe_report_health(self, force: bool = False) -> None:

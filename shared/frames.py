@@ -3,7 +3,14 @@
 The TF tree we publish: map -> odom -> base_link -> {camera_color_optical_frame, imu_link,
 lidar_link}. FAST-LIO2 reports the IMU ("body") frame in its own "camera_init" frame, which is
 the body frame at start-up: `odom` and `camera_init` are the same frame here, and the body is
-the IMU frame.
+the IMU frame. So that the odometry's frames are in the tree too (Foxglove and Rerun look every
+frame_id up in TF), /tf_static also carries odom -> camera_init and imu_link -> body as
+identities (`static_transforms`):
+
+    map -> odom -> base_link -> camera_color_optical_frame
+            |           |-----> imu_link -> body
+            |           '-----> lidar_link
+            '-> camera_init
 """
 
 from __future__ import annotations
@@ -69,3 +76,20 @@ class Extrinsics:
     def T_imu_camera(self) -> Pose:
         """IMU (LIO body) -> camera optical frame: what chains LIO odometry to camera poses."""
         return self.T_base_imu().inverse() @ self.T_base_camera()
+
+
+def static_transforms(extrinsics: Extrinsics) -> list[tuple[str, str, Pose]]:
+    """The fixed edges of the TF tree as (parent, child, T_parent_child), for /tf_static: the sensor
+    mounts under base_link, and FAST-LIO2's camera_init and body as what they are, odom and imu_link."""
+    return [
+        (BASE_LINK, CAMERA_OPTICAL, extrinsics.T_base_camera()),
+        (BASE_LINK, IMU, extrinsics.T_base_imu()),
+        (BASE_LINK, LIDAR, extrinsics.T_base_lidar()),
+        (ODOM, LIO_WORLD, Pose.identity()),
+        (IMU, LIO_BODY, Pose.identity()),
+    ]
+
+
+def moving_transforms(T_map_odom: Pose, T_odom_base: Pose) -> list[tuple[str, str, Pose]]:
+    """The moving edges of the TF tree as (parent, child, T_parent_child), for /tf."""
+    return [(MAP, ODOM, T_map_odom), (ODOM, BASE_LINK, T_odom_base)]

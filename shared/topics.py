@@ -91,7 +91,8 @@ TF = Topic(
 )
 TF_STATIC = Topic(
     "/tf_static", "tf2_msgs/msg/TFMessage", RELIABLE,
-    "Fixed extrinsics: base_link -> camera_color_optical_frame, imu_link, lidar_link (latched in ROS).",
+    "Fixed transforms (latched in ROS): base_link -> camera_color_optical_frame, imu_link, lidar_link; "
+    "odom -> camera_init and imu_link -> body, identities that put FAST-LIO2's frames in the tree.",
 )
 CHASSIS_ODOMETRY = Topic(
     "/chassis/odometry", "nav_msgs/msg/Odometry", RELIABLE,

@@ -6,7 +6,11 @@ the colour image as JPEG (/camera/color/image_raw/compressed; a dataset's own JP
 copied unchanged when no resizing is needed, otherwise it is encoded at `jpeg_quality`), its
 camera_info, the depth as 16UC1 millimetres (/camera/aligned_depth_to_color/image_raw), the
 dataset's camera-to-world pose as /camera/pose (frame "map", rotated so that up is +z, see
-gravity.py) and a /camera/pose_status OK that names the dataset as the pose's source. Beside the
+gravity.py) and a /camera/pose_status OK that names the dataset as the pose's source. The TF tree
+is the edge agent's (shared/frames.py): /tf_static once before the first frame, with the default
+sensor mounts, and per frame a /tf map -> odom (identity) -> base_link placed so that the camera
+optical frame lands on the dataset's pose (base_link is a nominal robot under the camera; a
+dataset has no IMU or LiDAR, their frames are only where the mounts put them). Beside the
 MCAP files, conversion.json records the source, the frames and the rotation T_map_dataset, so
 results can be taken back into the dataset's frame (e.g. to score against its ground truth).
 The capture is written into a staging folder beside `out` and moved into place once complete,
@@ -293,6 +297,7 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
     intrinsics = index.intrinsics
     try:
         with recorder:
+            _write_static_tf(recorder, chosen[0].stamp_ns)
             for frame in chosen:
                 _write_frame(recorder, frame, index, config, up.T_map_dataset)
                 if recorder.stopped_reason:
@@ -385,17 +390,31 @@ def _write_frame(recorder: McapRecorder, frame: DatasetFrame, index: DatasetInde
     jpeg = _color_jpeg(frame.color_path, size, index.resize_color_to is not None, config.jpeg_quality)
     stamp = frame.stamp_ns
     optical = frame_names.CAMERA_OPTICAL
+    T_map_camera = T_map_dataset @ frame_pose(frame, index)
 
     def write(topic: topics.Topic, msg) -> None:
         recorder.write(topic, messages.encode(msg), stamp, stamp)
 
+    T_odom_base = T_map_camera @ _MOUNTS.T_base_camera().inverse()  # map -> odom is the identity
+    write(topics.TF, messages.tf_message([messages.transform_stamped(stamp, parent, child, pose) for parent, child, pose
+                                          in frame_names.moving_transforms(Pose.identity(), T_odom_base)]))
     write(topics.COLOR_IMAGE, messages.compressed_image(stamp, optical, "jpeg", jpeg))
     write(topics.CAMERA_INFO, messages.camera_info(stamp, optical, intrinsics))
     write(topics.DEPTH_IMAGE, messages.depth_image_16uc1(stamp, optical, depth_mm))
-    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, T_map_dataset @ frame_pose(frame, index)))
+    write(topics.CAMERA_POSE, messages.pose_stamped(stamp, frame_names.MAP, T_map_camera))
     status = messages.Diagnostic("camera pose", messages.DiagnosticLevel.OK, f"ground truth of the {index.format} dataset",
                                  "", {"method": "dataset", "source": frame.color_path.name})
     write(topics.CAMERA_POSE_STATUS, messages.diagnostic_array(stamp, [status], frame_id=optical))
+
+
+_MOUNTS = frame_names.Extrinsics()
+"""The sensor mounts a converted capture's TF tree uses: the edge agent's defaults."""
+
+
+def _write_static_tf(recorder: McapRecorder, stamp: int) -> None:
+    tf = messages.tf_message([messages.transform_stamped(stamp, parent, child, pose)
+                              for parent, child, pose in frame_names.static_transforms(_MOUNTS)])
+    recorder.write(topics.TF_STATIC, messages.encode(tf), stamp, stamp)
 
 
 def _color_jpeg(path: Path, size: tuple[int, int], resize: bool, quality: int) -> bytes:

@@ -207,6 +207,18 @@ def export_command(args: Sequence[str]) -> int:
     return 0
 
 
+def view_command(args: Sequence[str]) -> int:
+    from backend.viz.capture_view import ViewConfig, view
+
+    config = parse_cli(ViewConfig, list(args), prog="rag3dsg view",
+                       description="Open a capture (its MCAP files, with the capture layout) or a run's recording "
+                                   "(graph.rrd or map.rrd) in the Rerun viewer, or write it to --save FILE.rrd.")
+    source = view(config)
+    if config.save is not None:
+        print(f"wrote {config.save}: the {source.kind} {config.path} as a Rerun recording (open it with `rerun {config.save}`)")
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "sim": (sim_command, "render a synthetic world's sensor streams and ground truth to a directory"),
     "convert": (convert_command, "convert 7-Scenes, TUM RGB-D, Replica or ScanNet data into a capture"),
@@ -215,6 +227,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
     "eval": (eval_command, "score a build run's scene graph against ground truth (world.json or a hand-checked YAML file)"),
+    "view": (view_command, "open a capture or a run's recording in the Rerun viewer (--save FILE.rrd writes it instead)"),
     "query": (query_command, "rank a build run's nodes by a description in words (\"something to sit on\")"),
     "export": (export_command, "write a build run's scene graph as GraphML or networkx node-link JSON"),
 }

@@ -13,7 +13,6 @@ for a seed and frames can be rendered in any order.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ from shared.sim.sensors import (
 )
 from shared.sim.trajectory import Trajectory, TrajectoryConfig
 from shared.errors import ConfigError
+from shared.run_dir import staged_run_dir
 
 # Fixed stream numbers: changing one changes only that stream's randomness.
 _STREAM_TRAJECTORY, _STREAM_IMU, _STREAM_LIO, _STREAM_CAMERA, _STREAM_RENDER = 1, 2, 3, 4, 5
@@ -56,7 +56,7 @@ class SimConfig:
     out: Path = Path("runs/sim")
     """Directory to write the run into (created; must be empty or absent unless --overwrite)."""
     overwrite: bool = False
-    """Replace an existing run directory at --out."""
+    """Replace an existing run directory at --out (only once the new run is complete)."""
     png_compression: int = 1
     """PNG compression level 0-9 for the image files (1 is fastest to write, 9 smallest)."""
     write_workers: int = 2
@@ -106,22 +106,23 @@ def _rng(seed: int, stream: int, *more: int) -> np.random.Generator:
     return np.random.default_rng([seed, stream, *more])
 
 
-def _prepare_output(out: Path, overwrite: bool) -> None:
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise FileExistsError(f"{out} already exists and is not empty; choose another --out or pass --overwrite")
-        if not (out / "manifest.json").exists() and not (out / "world.json").exists():
-            raise FileExistsError(f"refusing to overwrite {out}: it does not look like a simulated run")
-        shutil.rmtree(out)
-    for sub in ("camera/color", "camera/depth", "camera/instance", "ground_truth"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
+_RUN_MARKERS = ("manifest.json", "world.json")
+"""A directory holding one of these is a simulated run, which --overwrite may replace."""
 
 
 def run_sim(config: SimConfig, progress: Callable[[int, int], None] | None = None) -> SimSummary:
-    """Generate, simulate and render one run into `config.out`."""
+    """Generate, simulate and render one run into `config.out`: written under a temporary name beside
+    it and moved into place once complete, so a failed run leaves an earlier one as it was (shared/run_dir.py)."""
+    with staged_run_dir(config.out, config.overwrite, _RUN_MARKERS) as out:
+        summary = _render_into(out, config, progress)
+    summary.out = Path(config.out)
+    return summary
+
+
+def _render_into(out: Path, config: SimConfig, progress: Callable[[int, int], None] | None) -> SimSummary:
     started = time.perf_counter()
-    out = Path(config.out)
-    _prepare_output(out, config.overwrite)
+    for sub in ("camera/color", "camera/depth", "camera/instance", "ground_truth"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
     save_config(config, out / "sim_config.yaml")
 
     world = generate_world(config.scene, config.seed, config.world)

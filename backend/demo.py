@@ -21,8 +21,10 @@ from typing import Callable, Optional
 
 from backend.ingest.capture_reader import CaptureReaderConfig
 from backend.pipeline import BuildConfig, BuildResult, build_graph
+from backend.preflight import check_models
 from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig, SimulatedVlmConfig
 from shared.config import save_config
+from shared.run_dir import check_run_dir, replaced_run_dir
 from shared.sim.pipeline import SimConfig, describe, run_sim
 from shared.sim.scenes import generate_world
 from shared.sim.trajectory import lap_duration_s
@@ -43,7 +45,7 @@ class DemoConfig:
     camera_rate_hz: float = 3.0
     """Frame rate of the simulated camera (see the module docs for why it is below the D435's 30 Hz)."""
     overwrite: bool = True
-    """Replace the previous demo run in --out."""
+    """Replace the previous demo run in --out (only once the new one is complete; a failed run puts it back)."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Sensor and world settings of the synthetic run (scene, seed, seconds, camera rate and out are taken from above)."""
     build: BuildConfig = field(default_factory=lambda: demo_build_config())
@@ -65,11 +67,25 @@ def demo_seconds(config: DemoConfig) -> float:
     return float(math.ceil(lap_duration_s(generate_world(config.scene, config.seed).patrol_loop)))
 
 
+_SAVED_AS = "demo_config.yaml"
+"""The demo's resolved config in --out; a directory holding it is a demo run, which --overwrite replaces."""
+
+
 def run_demo(config: DemoConfig, progress: Optional[Callable[[str, int, int], None]] = None
              ) -> tuple[list[tuple[str, str]], BuildResult]:
-    """Run every stage; return (stage, result) rows for the summary table, and the build."""
-    import shutil
+    """Run every stage; return (stage, result) rows for the summary table, and the build.
 
+    The outputs name their own paths (the build's config names the capture), so the run is written
+    at --out itself while the earlier demo run waits beside it (shared/run_dir.py `replaced_run_dir`)."""
+    # --out and the models first: nothing is rendered or written if the run cannot go through
+    check_run_dir(config.out, config.overwrite, (_SAVED_AS,), may_replace_capture=True)
+    check_models(config.build)
+    with replaced_run_dir(config.out, config.overwrite, (_SAVED_AS,), may_replace_capture=True):
+        return _run_stages(config, progress)
+
+
+def _run_stages(config: DemoConfig, progress: Optional[Callable[[str, int, int], None]]
+                ) -> tuple[list[tuple[str, str]], BuildResult]:
     from edge_agent.config import AgentConfig
     from edge_agent.run import run_agent
 
@@ -78,13 +94,7 @@ def run_demo(config: DemoConfig, progress: Optional[Callable[[str, int, int], No
     sim.scene, sim.seed, sim.seconds, sim.overwrite = config.scene, config.seed, demo_seconds(config), config.overwrite
     sim.camera.rate_hz = config.camera_rate_hz
     sim.out = out / "sim"
-    capture_dir = out / "capture"
-    if capture_dir.exists():
-        if not config.overwrite:
-            raise FileExistsError(f"{capture_dir} exists; pass --overwrite or choose another --out")
-        shutil.rmtree(capture_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_config(config, out / "demo_config.yaml")
+    save_config(config, out / _SAVED_AS)
     summary = run_sim(sim, progress=(lambda d, t: progress("rendering", d, t)) if progress else None)
     rows = [("synthetic world and sensor streams", describe(summary))]
 

@@ -27,7 +27,9 @@ from backend.ingest.capture_reader import CaptureReader
 from backend.ingest.live_source import LiveSourceConfig, LiveSourceStats, ZenohLiveSource
 from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
+from backend.preflight import check_models, check_simulated
 from shared.capture.recorder import McapRecorder, RecorderConfig
+from shared.errors import ConfigError
 from shared.topics import topic_by_name
 
 log = logging.getLogger(__name__)
@@ -48,6 +50,11 @@ class LiveConfig(BuildConfig):
     beside the received capture so simulated providers and ground-truth metrics can use it."""
     progress_every_s: float = 1.0
     """Seconds between progress lines (messages, gaps, frames); 0 = none."""
+
+    def __post_init__(self) -> None:
+        if self.overwrite:
+            raise ConfigError("rag3dsg live never replaces a run directory (it keeps the received capture there); "
+                              "choose a new --out")
 
 
 @dataclass
@@ -144,6 +151,13 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
     config.capture = capture
     if config.world is not None and not Path(config.world).is_file():
         raise FileNotFoundError(f"world file {config.world} does not exist (give the world.json of the simulated capture)")
+    # Everything that can be checked is, before anything is written: the run directory is new, since it
+    # receives the capture as it arrives (kept whatever happens later), and the models are there.
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f"{out} already exists and is not empty; rag3dsg live writes a new run directory "
+                              "(the received capture is kept in it): choose another --out")
+    check_simulated(config, config.world, "no --world WORLD.json was given")
+    check_models(config)
     source = ZenohLiveSource(config.source)  # reads the stream key: a bad one fails before anything is written
     recorder = McapRecorder(RecorderConfig(output_dir=capture.parent, capture_name=capture.name))
     if config.world is not None:
@@ -158,7 +172,7 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
 
     try:
         with display:
-            result = build_graph(config, on_stage, reader=CaptureReader(kept, config.ingest))
+            result = build_graph(config, on_stage, reader=CaptureReader(kept, config.ingest), into=out)
     finally:
         source.close()
         recorder.close()

@@ -41,6 +41,7 @@ from backend.mapping.maintenance import MaintenanceConfig, MapMaintainer
 from backend.mapping.objects import MapObject
 from backend.models import ModelsConfig
 from backend.perception.factory import PerceptionConfig, make_embedder, make_segmenter
+from backend.preflight import check_run_inputs
 from backend.providers import BuildContext
 from backend.semantics.factory import SemanticProviders, SemanticProvidersConfig, make_providers, role_failures, usage_of
 from backend.semantics.stage import ObjectSemantics, SemanticsConfig, describe_objects
@@ -48,6 +49,7 @@ from backend.types import ProviderUsage, RelationJudge
 from backend.viz.rerun_log import RerunLog, VizConfig
 from shared.config import config_to_dict, save_config
 from shared.errors import InputError
+from shared.run_dir import check_run_dir, staged_run_dir
 
 if TYPE_CHECKING:
     from backend.simulated.truth import SimulationTruth
@@ -64,6 +66,9 @@ class MapConfig:
     """The capture directory (or .mcap file) to map."""
     out: Path = Path("runs/map")
     """Run directory for the objects, the Rerun recording and the resolved config."""
+    overwrite: bool = False
+    """Replace an earlier run at --out (needed when it is not empty); the new run takes its place only once
+    complete, so a failed run leaves the earlier one as it was."""
     models: ModelsConfig = field(default_factory=ModelsConfig)
     """Where each offline model comes from (YOLOX-Nano, MiniLM, SAM, CLIP; backend/models.py), for every stage."""
     ingest: CaptureReaderConfig = field(default_factory=lambda: CaptureReaderConfig(frame_stride=5))
@@ -104,12 +109,32 @@ def _processed_rate(first: PosedFrame, last: PosedFrame, frames: int) -> float |
     return (frames - 1) / span_s if frames > 1 and span_s > 0 else None
 
 
+_RUN_MARKERS = ("map_config.yaml", "build_config.yaml")
+"""A directory holding one of these is a map or build run, which --overwrite may replace."""
+
+
+def _checked_reader(config: MapConfig, reader: CaptureReader | None) -> CaptureReader:
+    """--out, the capture (by opening it) and the models, checked before the run directory is touched."""
+    check_run_dir(config.out, config.overwrite, _RUN_MARKERS, reads=[config.capture])
+    reader = reader if reader is not None else CaptureReader(config.capture, config.ingest)
+    check_run_inputs(config)
+    return reader
+
+
 def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = None,
-              viz: RerunLog | None = None, reader: CaptureReader | None = None) -> MapResult:
+              viz: RerunLog | None = None, reader: CaptureReader | None = None, into: Path | None = None) -> MapResult:
     """Ingest, perception and mapping of one capture. `viz`: a recording to log into and leave
     open (build_graph's); by default the run gets its own map.rrd. `reader`: frames from elsewhere
-    (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0."""
-    out = Path(config.out)
+    (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0.
+    `into`: write into this directory as it is (build_graph's); by default the inputs are checked
+    first and config.out is written under a temporary name, moved into place once complete."""
+    if into is None:
+        reader = _checked_reader(config, reader)
+        with staged_run_dir(config.out, config.overwrite, _RUN_MARKERS, reads=[config.capture]) as staged:
+            result = build_map(config, progress, viz, reader, into=staged)
+        result.out = Path(config.out)
+        return result
+    out = Path(into)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / config.saved_as)
 
@@ -276,16 +301,25 @@ def _versions() -> dict[str, str]:
 
 
 def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] | None = None,
-                reader: CaptureReader | None = None) -> BuildResult:
+                reader: CaptureReader | None = None, into: Path | None = None) -> BuildResult:
     """The whole backend on one capture; writes graph.json, node_embeddings.npz, metrics.json and graph.rrd into config.out.
-    `reader`: frames from elsewhere (a live stream), as for build_map."""
+    `reader`: frames from elsewhere (a live stream), as for build_map. `into`: write into this
+    directory as it is (live's run directory, which holds the received capture); by default the
+    inputs are checked first and config.out is written under a temporary name, moved into place once complete."""
+    if into is None:
+        reader = _checked_reader(config, reader)
+        with staged_run_dir(config.out, config.overwrite, _RUN_MARKERS, reads=[config.capture]) as staged:
+            result = build_graph(config, progress, reader, into=staged)
+        result.out = result.map.out = Path(config.out)
+        return result
     from backend.viz.rerun_graph import blueprint, log_graph
 
-    out = Path(config.out)
+    out = Path(into)
     out.mkdir(parents=True, exist_ok=True)
     viz = RerunLog(out / "graph.rrd", config.viz, recording_name="build", default_blueprint=blueprint()) \
         if config.viz.enabled else None
-    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz, reader=reader)
+    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz, reader=reader,
+                       into=out)
     semantics, edges, providers, seconds = run_semantics(
         mapped.objects, config, mapped.simulation, (lambda d, t: progress("semantics", d, t)) if progress else None)
     graph = assemble_graph(mapped.objects, semantics, edges, provenance={

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shutil
 import threading
 import time
 from collections import deque
@@ -89,8 +90,11 @@ class EdgePipeline:
         self.config = config
         self.sources = list(sources)
         self.virtual_time = virtual_time
-        # The streamer first: a missing or short stream key fails before a capture directory is made.
+        # The streamer and the devices first: a missing or short stream key, or a device that is not
+        # there, fails before a capture directory is made.
         self.streamer = EdgeStreamer(config.robot, config.stream) if config.stream.enabled else None
+        for source in self.sources:
+            source.require_present()
         self.recorder = McapRecorder(config.recorder)
         save_config(config, self.recorder.capture_dir / "agent_config.yaml")
         if self.streamer is not None:
@@ -143,8 +147,7 @@ class EdgePipeline:
         if self.streamer is not None:
             self.streamer.start()
         self._write_static_tf()
-        for source in self.sources:
-            source.start(self._on_sample)
+        self._start_sources()
         try:
             while not stop.is_set():
                 self._wake.wait(0.05)
@@ -184,6 +187,25 @@ class EdgePipeline:
             recording_stopped=stats.stopped_reason,
             skipped_after_stop=dict(stats.skipped_after_stop),
         )
+
+    def _start_sources(self) -> None:
+        """Start every source. When one fails (a device that went away since require_present), the
+        others are stopped and the capture, which holds only the agent's static transforms, is
+        closed and removed before the error goes on: a run that never started leaves no capture."""
+        try:
+            for source in self.sources:
+                source.start(self._on_sample)
+        except BaseException:
+            for source in self.sources:  # stop() is idempotent, and harmless on a source never started
+                source.stop()
+            self.recorder.close()
+            if self.streamer is not None:
+                self.streamer.close()
+            recorded = self.recorder.stats().messages_per_topic
+            if set(recorded) <= {topics.TF_STATIC.name}:  # never a capture with sensor data in it
+                shutil.rmtree(self.recorder.capture_dir, ignore_errors=True)
+                log.info("removed %s: no source started, nothing was recorded", self.recorder.capture_dir)
+            raise
 
     def _process_queues(self) -> None:
         # Everything waiting, in the order it reached the host: a frame is then never posed

@@ -46,7 +46,10 @@ def live_sources(config: AgentConfig) -> list[SensorSource]:
     if config.camera == "realsense":
         from edge_agent.sensors.realsense import RealSenseCamera
 
-        sources.append(RealSenseCamera(config.realsense))
+        try:
+            sources.append(RealSenseCamera(config.realsense))
+        except ImportError as error:  # pyrealsense2 missing: its message says how to install it
+            raise ConfigError(f"{error}; or record without the camera: --camera none") from error
     if config.imu == "ch110":
         from edge_agent.sensors.ch110_serial import Ch110Imu
 

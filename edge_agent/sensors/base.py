@@ -26,8 +26,13 @@ from typing import Any, Callable, Optional, Union
 import numpy as np
 
 from shared.camera import CameraIntrinsics
+from shared.errors import UserError
 from shared.se3 import Pose
 from shared.topics import Topic
+
+
+class DeviceUnavailable(UserError):
+    """A device the run needs is not there (or cannot be opened): the message names it and what to check."""
 
 
 @dataclass
@@ -120,6 +125,10 @@ class SensorSource(ABC):
     def __init__(self) -> None:
         self.stats = SourceStats()
         self._stop = threading.Event()
+
+    def require_present(self) -> None:
+        """Raise DeviceUnavailable when the device this source reads is not there. The agent asks
+        every source before it creates the capture, so a missing device leaves no files behind."""
 
     @abstractmethod
     def start(self, callback: SampleCallback) -> None: ...

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections import Counter
 import threading
 from dataclasses import dataclass, replace
@@ -20,7 +21,7 @@ from typing import Optional
 
 import serial
 
-from edge_agent.sensors.base import SampleCallback, SensorSource
+from edge_agent.sensors.base import DeviceUnavailable, SampleCallback, SensorSource
 from edge_agent.sensors.ch110 import (
     MAX_PAYLOAD_SIZE, WIRE_G_MPS2, Ch110Parser, Ch110ParserStats, MsCounterUnwrapper, max_frame_rate_hz,
     packet_problem,
@@ -58,6 +59,9 @@ class Ch110Config:
     """Largest payload length the parser accepts before calling a header false, bytes."""
     exclusive: bool = True
     """Lock the port (flock) so no second process reads bytes meant for the agent."""
+    require_device_at_start: bool = True
+    """`edge-agent run` fails (one line, no capture) when the port is not there at the start; False
+    starts anyway and waits for the device in the background."""
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
@@ -107,6 +111,18 @@ class Ch110Imu(SensorSource):
         self._losses_without_data = 0
 
     # --- SensorSource -------------------------------------------------------------------------
+
+    def require_present(self) -> None:
+        """DeviceUnavailable when the port does not exist or cannot be opened for reading and writing."""
+        if not self.config.require_device_at_start:
+            return
+        port = self.config.port
+        if not os.path.exists(port):
+            raise DeviceUnavailable(f"CH110 IMU: serial port {port} does not exist; check the USB cable and the udev "
+                                    "rule (deploy/jetson/ch110.md), set --ch110.port, or record without it: --imu none")
+        if not os.access(port, os.R_OK | os.W_OK):
+            raise DeviceUnavailable(f"CH110 IMU: no permission to open {port}; add the user to the dialout group "
+                                    "(deploy/jetson/ch110.md)")
 
     def start(self, callback: SampleCallback) -> None:
         if self._thread is not None:

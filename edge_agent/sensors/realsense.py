@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from edge_agent.sensors.base import SampleCallback, SensorSource
+from edge_agent.sensors.base import DeviceUnavailable, SampleCallback, SensorSource
 from edge_agent.sensors.realsense_frames import (
     ProcessedFrameset,
     RealSenseFrameProcessor,
@@ -129,7 +129,7 @@ class RealSenseDeviceInfo:
         return f"{self.name} serial {self.serial} (USB {self.usb_type or '?'}, firmware {self.firmware or '?'})"
 
 
-class RealSenseNotFoundError(RuntimeError):
+class RealSenseNotFoundError(RuntimeError, DeviceUnavailable):
     """No camera matches the config: the message names the serial asked for and those present."""
 
 
@@ -191,6 +191,11 @@ class RealSenseCamera(SensorSource):
         return self._processor.depth_scale_m
 
     # lifecycle ---------------------------------------------------------------------------
+    def require_present(self) -> None:
+        """RealSenseNotFoundError when no matching camera is connected (live, require_device_at_start only)."""
+        if not self.playback and self.config.require_device_at_start:
+            self._rs_config()
+
     def start(self, callback: SampleCallback) -> None:
         if self._thread is not None:
             raise RuntimeError("RealSenseCamera already started")
@@ -224,7 +229,7 @@ class RealSenseCamera(SensorSource):
             seen = "; ".join(str(d) for d in present) or "none"
             raise RealSenseNotFoundError(
                 f"no RealSense camera found {asked} (devices present: {seen}); check the USB 3 cable "
-                "and the udev rules (deploy/jetson/realsense.md)")
+                "and the udev rules (deploy/jetson/realsense.md), or record without it: --camera none")
         cfg.enable_device(wanted[0].serial)
         cfg.enable_stream(rs.stream.color, c.color_width, c.color_height, getattr(rs.format, c.color_format), c.color_fps)
         cfg.enable_stream(rs.stream.depth, c.depth_width, c.depth_height, rs.format.z16, c.depth_fps)

@@ -17,7 +17,7 @@ import numpy as np
 
 from shared import messages
 from shared.capture.disk_watch import ImagePause, pauses_from_custom_data
-from shared.capture.layout import capture_files
+from shared.capture.layout import capture_files, mcap_problem, not_mcap_message
 from shared.capture.metadata import read_custom_data
 from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
 from shared.timeutil import NS_PER_SECOND, format_stamp
@@ -139,9 +139,14 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
     status_counts: dict[str, int] | None = None
     bad_chunks: list[BadChunk] = []
     for file in files:
+        problem = mcap_problem(file)
+        if problem and file == path:
+            raise InputError(not_mcap_message(file, problem, "info"))
+        if problem:
+            raise InputError(f"{file}, a file of the capture {path}, is not an MCAP file ({problem})")
         if not has_summary(file):
             raise InputError(f"{file} has no MCAP summary (the recorder did not finish it); "
-                             f"run `edge-agent recover {file}` first")
+                             f"run `edge-agent recover {path}` first")
         with open(file, "rb") as stream:
             for schema, channel, message in iter_checked_messages(stream, file, bad_chunks.append):
                 topic = channel.topic

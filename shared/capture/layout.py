@@ -43,6 +43,27 @@ def recovered_name(source: Path) -> str:
     return stem + RECOVERED_SUFFIX
 
 
+def mcap_problem(path: Path) -> str:
+    """Why the file `path` is not an MCAP file ('' when it starts with the MCAP magic, or with the
+    first bytes of it: a file cut off that early is still a capture's file, with nothing in it)."""
+    with open(path, "rb") as stream:
+        head = stream.read(len(MCAP_MAGIC))
+    if not head:
+        return "it is empty"
+    return "" if MCAP_MAGIC.startswith(head) else "it does not start with the MCAP magic bytes"
+
+
+def not_mcap_message(path: Path, problem: str, command: str) -> str:
+    """One line for `edge-agent COMMAND FILE` on a file that is not MCAP: what it is and what to run instead."""
+    parent = path.parent
+    if path.name == METADATA_FILE:
+        return f"{path} is the rosbag2 metadata of a capture directory, not an MCAP file: run `edge-agent {command} {parent}`"
+    if (parent / METADATA_FILE).exists() or any(parent.glob("*.mcap")):
+        return (f"{path} is not an MCAP file ({problem}); it lies in the capture directory {parent}: "
+                f"run `edge-agent {command} {parent}`")
+    return f"{path} is not an MCAP file ({problem}); give a capture directory or one of its .mcap files"
+
+
 def capture_order(path: Path) -> tuple[int, str]:
     """Sort key of a capture's files: by their index, then by name (files without one last)."""
     match = _FILE_INDEX.search(path.name)

@@ -37,7 +37,8 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from shared.capture.layout import METADATA_FILE, RECOVERED_SUFFIX, capture_order, is_capture_member, recovered_name
+from shared.capture.layout import (METADATA_FILE, RECOVERED_SUFFIX, capture_order, is_capture_member, mcap_problem,
+                                   not_mcap_message, recovered_name)
 from shared.capture.metadata import FileRecord, TopicRecord, read_custom_data, write_capture_metadata
 from shared.capture.reader import has_summary, is_intact
 from shared.errors import ConfigError, InputError
@@ -116,6 +117,10 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
         sources = sorted((p for p in path.glob("*.mcap") if not p.name.endswith(RECOVERED_SUFFIX)), key=capture_order)
         if not sources:
             raise FileNotFoundError(f"{path} holds no .mcap files")
+        for source in sources:  # before anything is written; an empty file is a capture's file cut off at once
+            problem = mcap_problem(source)
+            if problem and source.stat().st_size:
+                raise InputError(f"{source} is not an MCAP file ({problem}); move it out of {path} and recover again")
         if out is not None:
             return _recover_capture_into(path, sources, out)
         report = RecoveryReport([_recover_or_keep(source, None) for source in sources])
@@ -125,6 +130,9 @@ def recover(path: Path | str, output: Path | str | None = None, out_dir: Path | 
         raise FileNotFoundError(f"no such MCAP file or capture directory: {path}")
     if path.name.endswith(RECOVERED_SUFFIX):
         raise InputError(f"{path} is itself a recovered file; recover the original instead")
+    problem = mcap_problem(path)
+    if problem:  # nothing is written for a file that holds no MCAP data (an empty one included)
+        raise InputError(not_mcap_message(path, problem, "recover"))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         output = out / recovered_name(path)

@@ -21,6 +21,7 @@ from tyro.conf import Positional, arg
 
 from shared.cli import dispatch
 from shared.config import parse_cli
+from shared.progress import StageProgress
 
 T = TypeVar("T")
 
@@ -29,28 +30,13 @@ def _as(cls: type[T], config: object) -> T:
     return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls) if f.init})
 
 
-def _progress_bar(description: str):
-    """A tqdm bar driven by (done, total) callbacks."""
-    from tqdm import tqdm
-
-    bar = None
-
-    def update(done: int, total: int) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=total, desc=description, unit="frame", dynamic_ncols=True, disable=None)
-        bar.update(done - bar.n)
-        if done >= total:
-            bar.close()
-
-    return update
-
-
 def sim_command(args: Sequence[str]) -> int:
     from shared.sim.pipeline import SimConfig, describe, run_sim
 
     config = parse_cli(SimConfig, list(args), prog="rag3dsg sim", description="Render a synthetic world's sensor streams and ground truth.")
-    summary = run_sim(config, progress=_progress_bar("rendering"))
+    with StageProgress() as progress:  # bars on a terminal, lines on a pipe (shared/progress.py)
+        progress.start("rendering")
+        summary = run_sim(config, progress=progress.stage("rendering"))
     print(describe(summary))
     return 0
 
@@ -59,7 +45,8 @@ def demo_command(args: Sequence[str]) -> int:
     from backend.demo import DemoConfig, run_demo
 
     config = parse_cli(DemoConfig, list(args), prog="rag3dsg demo", description="Run the pipeline on a synthetic world.")
-    rows, _ = run_demo(config, progress=_stage_bars())
+    with StageProgress() as progress:
+        rows, _ = run_demo(config, progress=progress)
     width = max(len(stage) for stage, _ in rows)
     print(f"\nrag3dsg demo: outputs in {config.out}")
     for stage, result in rows:
@@ -84,7 +71,8 @@ def map_command(args: Sequence[str]) -> int:
     from backend.pipeline import MapConfig, build_map
 
     config = parse_cli(MapConfig, list(args), prog="rag3dsg map", description="Fuse a capture's frames into 3D objects.")
-    result = build_map(config, progress=_progress_bar("mapping"))
+    with StageProgress() as progress:
+        result = build_map(config, progress=progress)
     stages = ", ".join(f"{name} {sec:.1f} s" for name, sec in result.seconds_per_stage.items())
     print(f"wrote {result.out}: {len(result.objects)} objects from {result.frames} frames ({stages})")
     if result.simulation is not None and result.simulation.seen_pixels:
@@ -94,24 +82,13 @@ def map_command(args: Sequence[str]) -> int:
     return 0
 
 
-def _stage_bars():
-    """One tqdm bar per pipeline stage, driven by (stage, done, total) callbacks."""
-    bars: dict[str, Callable[[int, int], None]] = {}
-
-    def update(stage: str, done: int, total: int) -> None:
-        if stage not in bars:
-            bars[stage] = _progress_bar(stage)
-        bars[stage](done, total)
-
-    return update
-
-
 def build_command(args: Sequence[str]) -> int:
     from backend.pipeline import BuildConfig, build_graph
 
     config = parse_cli(BuildConfig, list(args), prog="rag3dsg build",
                        description="Build the scene graph of a capture: mapping, semantics, edges, graph.json.")
-    result = build_graph(config, progress=_stage_bars())
+    with StageProgress() as progress:
+        result = build_graph(config, progress=progress)
     print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
           f"metrics.json, graph.rrd")
     failures = result.metrics.get("provider_failures") or {}

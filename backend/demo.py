@@ -24,6 +24,7 @@ from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models
 from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig, SimulatedVlmConfig
 from shared.config import save_config
+from shared.progress import no_progress
 from shared.run_dir import check_run_dir, replaced_run_dir
 from shared.sim.pipeline import SimConfig, describe, run_sim
 from shared.sim.scenes import generate_world
@@ -95,7 +96,9 @@ def _run_stages(config: DemoConfig, progress: Optional[Callable[[str, int, int],
     sim.camera.rate_hz = config.camera_rate_hz
     sim.out = out / "sim"
     save_config(config, out / _SAVED_AS)
-    summary = run_sim(sim, progress=(lambda d, t: progress("rendering", d, t)) if progress else None)
+    progress = progress or no_progress
+    progress("rendering", 0, 0)  # the world and the drive are simulated before the first frame
+    summary = run_sim(sim, progress=lambda done, total: progress("rendering", done, total))
     rows = [("synthetic world and sensor streams", describe(summary))]
 
     agent = AgentConfig()
@@ -103,7 +106,7 @@ def _run_stages(config: DemoConfig, progress: Optional[Callable[[str, int, int],
     agent.recorder.output_dir = out
     agent.recorder.capture_name = "capture"
     agent.health.console = False
-    capture = run_agent(agent)
+    capture = run_agent(agent, progress=lambda done, total: progress("edge agent", done, total))
     poses = capture.poses
     rows.append((
         "edge agent capture (MCAP)",

@@ -19,6 +19,7 @@ import logging
 import shutil
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
 from shared.capture.recorder import McapRecorder, RecorderConfig
+from shared.progress import describe, is_terminal
 from shared.errors import ConfigError
 from shared.topics import topic_by_name
 
@@ -49,7 +51,8 @@ class LiveConfig(BuildConfig):
     """Simulation only: the synthetic world's world.json (in the agent's capture or sim run), copied
     beside the received capture so simulated providers and ground-truth metrics can use it."""
     progress_every_s: float = 1.0
-    """Seconds between progress lines (messages, gaps, frames); 0 = none."""
+    """Seconds between refreshes of the status line (messages, gaps, frames, the stage) on a terminal;
+    on a pipe a line when the stage changes, else at most every 10 s and only when it changed; 0 = none."""
 
     def __post_init__(self) -> None:
         if self.overwrite:
@@ -106,11 +109,26 @@ class _Keep(MessageSource):
 
 
 class _Progress:
-    """One status line every few seconds, from the stream's counters and the frames mapped."""
+    """The run's status line: the current stage, the robot, messages received, gaps and frames mapped.
 
-    def __init__(self, source: ZenohLiveSource, every_s: float, out=sys.stderr) -> None:
-        self.source, self.every_s, self.out = source, every_s, out
+    On a terminal one line, rewritten in place every `every_s`. Elsewhere (a pipe, a log) a line
+    when the stage changes, else at most every `pipe_every_s` and only when the line changed: a
+    long stage that moves nothing on the stream (semantics) prints a few lines, not one a second."""
+
+    pipe_every_s = 10.0
+
+    def __init__(self, source: ZenohLiveSource, every_s: float, out=None, interactive: bool | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.source, self.every_s = source, every_s
+        self.out = out if out is not None else sys.stderr
+        self.interactive = is_terminal(self.out) if interactive is None else interactive
+        self.clock = clock
         self.frames = 0
+        self.stage, self.stage_text = "", "waiting for the stream"
+        self._printed: tuple[str, str] | None = None  # (stage, line) last written to a pipe
+        self._printed_at = 0.0
+        self._width = 0  # of the line on the terminal, to blank what a shorter one leaves
+        self._lock = threading.Lock()  # the build's thread reports stages while this one ticks
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-progress", daemon=True)
 
@@ -123,25 +141,45 @@ class _Progress:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-            self.print_line()
+            self.show(final=True)
 
     def on_stage(self, stage: str, done: int, total: int) -> None:
         if stage == "mapping":
             self.frames = done
+        changed = stage != self.stage
+        self.stage, self.stage_text = stage, describe(stage, done, total)
+        if changed and self.every_s > 0:
+            self.show()
 
     def line(self) -> str:
         s = self.source.snapshot()
         end = "?" if s.end_message_count is None else str(s.end_message_count)
-        return (f"robot {self.source.config.robot} {'present' if s.robot_present else 'away'} | messages {s.delivered}/{end} "
-                f"(live {s.received_live}, backfilled {s.received_backfill}) | gaps pending {s.pending} msgs, "
-                f"lost {s.lost_messages} | frames mapped {self.frames}")
+        # most telling first: a terminal narrower than the line cuts its end
+        return (f"{self.stage_text} | messages {s.delivered}/{end} (live {s.received_live}, backfilled "
+                f"{s.received_backfill}) | frames mapped {self.frames} | gaps pending {s.pending} msgs, lost "
+                f"{s.lost_messages} | robot {self.source.config.robot} {'present' if s.robot_present else 'away'}")
 
-    def print_line(self) -> None:
-        print(self.line(), file=self.out, flush=True)
+    def show(self, final: bool = False) -> None:
+        """Rewrite the terminal's line, or write a line to a pipe if the stage changed or one is due."""
+        with self._lock:
+            line = self.line()
+            if self.interactive:
+                width = max(shutil.get_terminal_size().columns - 1, 20)  # a wrapped line cannot be rewritten
+                line = line[:width]
+                self.out.write("\r" + line.ljust(min(self._width, width)) + ("\n" if final else ""))
+                self.out.flush()
+                self._width = len(line)
+                return
+            now = self.clock()
+            last_stage, last_line = self._printed or (None, None)
+            due = now - self._printed_at >= self.pipe_every_s or final
+            if self.stage != last_stage or (due and line != last_line):
+                print(line, file=self.out, flush=True)
+                self._printed, self._printed_at = (self.stage, line), now
 
     def _run(self) -> None:
         while not self._stop.wait(self.every_s):
-            self.print_line()
+            self.show()
 
 
 def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | None = None) -> LiveResult:

@@ -49,6 +49,7 @@ from backend.types import ProviderUsage, RelationJudge
 from backend.viz.rerun_log import RerunLog, VizConfig
 from shared.config import config_to_dict, save_config
 from shared.errors import InputError
+from shared.progress import Progress, no_progress
 from shared.run_dir import check_run_dir, staged_run_dir
 
 if TYPE_CHECKING:
@@ -121,11 +122,12 @@ def _checked_reader(config: MapConfig, reader: CaptureReader | None) -> CaptureR
     return reader
 
 
-def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = None,
+def build_map(config: MapConfig, progress: Progress | None = None,
               viz: RerunLog | None = None, reader: CaptureReader | None = None, into: Path | None = None) -> MapResult:
     """Ingest, perception and mapping of one capture. `viz`: a recording to log into and leave
     open (build_graph's); by default the run gets its own map.rrd. `reader`: frames from elsewhere
-    (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0.
+    (a live stream, backend/live.py) instead of reading config.capture; a stream's total is 0. `progress(stage,
+    done, total)` (shared/progress.py): loading models, mapping (frames), maintenance, writing objects.
     `into`: write into this directory as it is (build_graph's); by default the inputs are checked
     first and config.out is written under a temporary name, moved into place once complete."""
     if into is None:
@@ -137,6 +139,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     out = Path(into)
     out.mkdir(parents=True, exist_ok=True)
     save_config(config, out / config.saved_as)
+    progress = progress or no_progress
 
     # ingest
     reader = reader if reader is not None else CaptureReader(config.capture, config.ingest)
@@ -148,8 +151,10 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     simulation = attach_simulation(config.capture, reader)
     # perception providers
     context = BuildContext(models=config.models, simulation=simulation)
+    progress("loading models", 0, 1)
     segmenter = make_segmenter(config.perception, context)
     embedder = make_embedder(config.perception, context)
+    progress("loading models", 1, 1)
     # mapping
     object_map = make_object_map(config.fusion)
     maintainer = MapMaintainer(config.maintenance)
@@ -162,6 +167,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
     skipped: Counter = Counter()
     frames = 0
     first_frame = last_frame = None
+    progress("mapping", 0, total)
     for frame in reader:
         t0 = time.perf_counter()
         detections = segmenter.segment(frame)
@@ -186,13 +192,15 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         if first_frame is None:
             first_frame = frame
         last_frame = frame
-        if progress:
-            progress(frames, total)
+        progress("mapping", frames, total)
     if frames == 0:
         raise InputError(f"{config.capture}: no posed frames to map ({reader.stats})")
+    progress("maintenance", 0, 1)
     t0 = time.perf_counter()
     maintainer.finish(object_map, frames_per_s=_processed_rate(first_frame, last_frame, frames))
     seconds["fusion"] += time.perf_counter() - t0
+    progress("maintenance", 1, 1)
+    progress("writing objects", 0, 1)
     objects = list(object_map.objects)
     save_objects(objects, out, provenance={
         "capture": str(config.capture),
@@ -207,6 +215,7 @@ def build_map(config: MapConfig, progress: Callable[[int, int], None] | None = N
         viz.log_objects(objects, last_frame, final=True)
         if own_viz:
             viz.close()
+    progress("writing objects", 1, 1)
     return MapResult(objects, frames, reader.stats, dict(seconds), out, simulation, object_map.totals,
                      segmenter.skipped() + skipped)
 
@@ -265,20 +274,30 @@ class BuildResult:
 
 
 def run_semantics(objects: list[MapObject], config: BuildConfig, simulation: SimulationTruth | None = None,
-                  progress: Callable[[int, int], None] | None = None):
+                  progress: Progress | None = None):
     """Semantics and edges of fused objects: (semantics, edges, providers used, seconds per stage).
+    `progress(stage, done, total)`: loading models, semantics (objects), edges (pairs).
     `simulation`: the synthetic world's side channel, for simulated providers (None on real captures)."""
     from backend.perception.embedding import TextEncoder
 
     delta_sample = config.fusion.sample.delta_sample  # one knob: the mapping's, for candidates and "near" alike
     context = BuildContext(models=config.models, simulation=simulation, edges=config.edges, delta_sample=delta_sample)
+    progress = progress or no_progress
+    progress("loading models", 0, 1)
     providers = make_providers(config.providers, context)
     judge = config.relations.build(context)
     text_encoder = TextEncoder(config.models.minilm)
+    progress("loading models", 1, 1)
+    progress("semantics", 0, len(objects))
     t0 = time.perf_counter()
-    semantics = describe_objects(objects, providers, config.semantics, text_encoder, progress)
+    # The last object's count waits for the RAG pass describe_objects ends with: the stage's time includes it.
+    semantics = describe_objects(objects, providers, config.semantics, text_encoder,
+                                 lambda done, total: progress("semantics", done, total) if done < total else None)
+    progress("semantics", len(objects), len(objects))
     t1 = time.perf_counter()
-    edges = build_edges(objects, semantics, judge, config.edges, delta_sample=delta_sample)
+    progress("edges", 0, 0)
+    edges = build_edges(objects, semantics, judge, config.edges, delta_sample=delta_sample,
+                        progress=lambda done, total: progress("edges", done, total))
     t2 = time.perf_counter()
     return semantics, edges, ProvidersUsed(providers, judge, context.clients(), text_encoder), {"semantics": t1 - t0, "edges": t2 - t1}
 
@@ -314,14 +333,17 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
         return result
     from backend.viz.rerun_graph import blueprint, log_graph
 
+    progress = progress or no_progress
+
     out = Path(into)
     out.mkdir(parents=True, exist_ok=True)
     viz = RerunLog(out / "graph.rrd", config.viz, recording_name="build", default_blueprint=blueprint()) \
         if config.viz.enabled else None
-    mapped = build_map(config, (lambda d, t: progress("mapping", d, t)) if progress else None, viz=viz, reader=reader,
+    mapped = build_map(config, progress, viz=viz, reader=reader,
                        into=out)
     semantics, edges, providers, seconds = run_semantics(
-        mapped.objects, config, mapped.simulation, (lambda d, t: progress("semantics", d, t)) if progress else None)
+        mapped.objects, config, mapped.simulation, progress)
+    progress("writing graph", 0, 1)
     graph = assemble_graph(mapped.objects, semantics, edges, provenance={
         "capture": str(config.capture),
         "config": config_to_dict(config),
@@ -336,6 +358,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
     if viz is not None:
         log_graph(viz, graph, semantics)
         viz.close()
+    progress("writing graph", 1, 1)
     return BuildResult(graph, semantics, mapped, metrics, out)
 
 

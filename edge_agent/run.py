@@ -7,6 +7,7 @@ import logging
 import signal
 import threading
 from pathlib import Path
+from typing import Callable, Optional
 
 from edge_agent.config import AgentConfig
 from edge_agent.pipeline import CaptureSummary, EdgePipeline
@@ -63,8 +64,23 @@ def live_sources(config: AgentConfig) -> list[SensorSource]:
     return sources
 
 
-def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> CaptureSummary:
-    """Build the sources and run one capture. SIGINT/SIGTERM stop it cleanly (main thread only)."""
+def _report_frames(pipeline: EdgePipeline, total: int, progress: Callable[[int, int], None],
+                   done: threading.Event, every_s: float = 0.5) -> threading.Thread:
+    """A thread calling `progress(frames posed, total)` every `every_s` until `done` is set: the
+    pipeline's worker loop stays as it is, and a count read a moment late costs nothing."""
+    def report() -> None:
+        while not done.wait(every_s):
+            progress(sum(pipeline.pose_counts.values()), total)
+
+    thread = threading.Thread(target=report, name="agent-progress", daemon=True)
+    thread.start()
+    return thread
+
+
+def run_agent(config: AgentConfig, stop: threading.Event | None = None,
+              progress: Optional[Callable[[int, int], None]] = None) -> CaptureSummary:
+    """Build the sources and run one capture. SIGINT/SIGTERM stop it cleanly (main thread only).
+    `progress(frames, total)`: the frames posed so far, of the replay's frames (total 0 from devices)."""
     stop = stop or threading.Event()
     simulated = config.sim.scene is not None or config.sim.replay is not None
     if simulated:
@@ -89,11 +105,18 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None) -> Captu
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             previous[signum] = signal.signal(signum, request_stop)
+    reported = threading.Event()
+    total = sum(len(getattr(source, "frames", ())) for source in sources) if simulated else 0
+    reporter = _report_frames(pipeline, total, progress, reported) if progress is not None else None
     try:
         return pipeline.run(stop)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        if reporter is not None:
+            reported.set()
+            reporter.join()
+            progress(sum(pipeline.pose_counts.values()), total)
 
 
 def describe_summary(summary: CaptureSummary) -> str:

@@ -4,11 +4,13 @@ Each command parses its flags with shared/config.py `parse_cli`. `dispatch` turn
 ends with into an exit code: its return value; a parser's exit (`--help` 0, a usage error 2);
 a user error (shared/errors.py `UserError`, or a missing, existing or forbidden path) as one
 line `PROG COMMAND: error: ...` and 2. Any other exception is a bug: it propagates with its
-traceback.
+traceback. `PROG --version` prints the installed package's version; a command name that is not
+one gets the closest one suggested.
 """
 
 from __future__ import annotations
 
+import difflib
 import sys
 from typing import Callable, Mapping, Sequence
 
@@ -21,11 +23,25 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UserError, FileExistsError, File
 """Printed as one line with exit code 2; everything else keeps its traceback."""
 
 
+DISTRIBUTION = "rag3dsg"
+"""The installed package both command lines come from (pyproject.toml's name)."""
+
+
 def usage(prog: str, commands: Mapping[str, tuple[Command, str]]) -> str:
     width = max(len(name) for name in commands)
-    lines = [f"usage: {prog} COMMAND [--help] [flags]", "", "commands:"]
+    lines = [f"usage: {prog} COMMAND [--help] [flags]", f"       {prog} --version", "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, (_, text) in commands.items()]
     return "\n".join(lines)
+
+
+def version_line(prog: str) -> str:
+    """`PROG VERSION`, from the installed package's metadata."""
+    from importlib import metadata
+
+    try:
+        return f"{prog} {metadata.version(DISTRIBUTION)}"
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return f"{prog}: version unknown ({DISTRIBUTION} is not installed; pip install -e .)"
 
 
 def _exit_code(code: object) -> int:
@@ -44,9 +60,16 @@ def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Seque
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage(prog, commands))
         return 0
+    if args[0] == "--version":
+        print(version_line(prog))
+        return 0
     name, rest = args[0], args[1:]
     if name not in commands:
-        print(f"{prog}: unknown command {name!r}\n\n{usage(prog, commands)}", file=sys.stderr)
+        closest = difflib.get_close_matches(name, list(commands), n=1)
+        if closest:
+            print(f"{prog}: unknown command {name!r} (did you mean {closest[0]!r}?)", file=sys.stderr)
+        else:
+            print(f"{prog}: unknown command {name!r}\n\n{usage(prog, commands)}", file=sys.stderr)
         return 2
     try:
         return commands[name][0](rest)

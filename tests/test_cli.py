@@ -32,8 +32,30 @@ def test_rag3dsg_lists_its_commands(capsys):
 
 def test_unknown_command_is_a_usage_error(capsys):
     assert rag3dsg(["fly"]) == 2
-    assert "unknown command 'fly'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown command 'fly'" in err and "usage: rag3dsg COMMAND" in err  # nothing close: the commands
     assert edge_agent(["fly"]) == 2
+
+
+@pytest.mark.parametrize("main, prog, typed, meant", [
+    (rag3dsg, "rag3dsg", "buidl", "build"), (rag3dsg, "rag3dsg", "evl", "eval"), (rag3dsg, "rag3dsg", "convrt", "convert"),
+    (edge_agent, "edge-agent", "recovr", "recover"), (edge_agent, "edge-agent", "rnu", "run"),
+])
+def test_a_mistyped_command_gets_the_closest_one_suggested(main, prog, typed, meant, capsys):
+    assert main([typed, "--out", "x"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == f"{prog}: unknown command {typed!r} (did you mean {meant!r}?)\n" and captured.out == ""
+
+
+def test_both_command_lines_print_the_installed_version(capsys):
+    from importlib import metadata
+
+    version = metadata.version("rag3dsg")
+    assert rag3dsg(["--version"]) == 0 and capsys.readouterr().out == f"rag3dsg {version}\n"
+    assert edge_agent(["--version"]) == 0 and capsys.readouterr().out == f"edge-agent {version}\n"
+    assert rag3dsg(["--help"]) == 0 and "rag3dsg --version" in capsys.readouterr().out
+    installed = subprocess.run([str(Path(sys.executable).parent / "edge-agent"), "--version"], capture_output=True, text=True)
+    assert installed.returncode == 0 and installed.stdout == f"edge-agent {version}\n"
 
 
 def test_sim_help_shows_the_config_docstrings():

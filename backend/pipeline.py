@@ -186,7 +186,7 @@ def build_map(config: MapConfig, progress: Progress | None = None,
         seconds["fusion"] += t3 - t2
         if viz is not None:
             viz.log_frame(frame, detections)
-            viz.log_objects(object_map.objects, frame)
+            viz.log_mapping(object_map.objects, frame)
             seconds["rerun"] += time.perf_counter() - t3
         frames += 1
         if first_frame is None:
@@ -212,8 +212,9 @@ def build_map(config: MapConfig, progress: Progress | None = None,
     if simulation is not None:
         simulation.objects_mapped(objects, out)
     if viz is not None:
-        viz.log_objects(objects, last_frame, final=True)
-        if own_viz:
+        viz.log_trajectory()
+        if own_viz:  # a build logs its graph's nodes instead
+            viz.log_final_map(objects)
             viz.close()
     progress("writing objects", 1, 1)
     return MapResult(objects, frames, reader.stats, dict(seconds), out, simulation, object_map.totals,
@@ -356,7 +357,7 @@ def build_graph(config: BuildConfig, progress: Callable[[str, int, int], None] |
     metrics = run_metrics(mapped, graph, providers, {**mapped.seconds_per_stage, **seconds})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1) + "\n", encoding="utf-8")
     if viz is not None:
-        log_graph(viz, graph, semantics)
+        log_graph(viz, graph, semantics, mapped.objects)
         viz.close()
     progress("writing graph", 1, 1)
     return BuildResult(graph, semantics, mapped, metrics, out)

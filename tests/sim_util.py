@@ -36,7 +36,8 @@ def simulated_build(config, frame_stride: int):
     from backend.simulated.configs import SimulatedEmbedderConfig, SimulatedSegmenterConfig, SimulatedVlmConfig
 
     config.perception.segmenter, config.perception.embedder = SimulatedSegmenterConfig(), SimulatedEmbedderConfig()
-    config.providers.vlm = SimulatedVlmConfig()
+    if hasattr(config, "providers"):  # a build (a map config has no semantics providers)
+        config.providers.vlm = SimulatedVlmConfig()
     config.maintenance.min_observations = 1
     config.viz.enabled = False
     return config

@@ -68,10 +68,13 @@ def test_the_recording_reads_back_with_rerun_and_holds_the_review(demo):
 
     out, _, _ = demo
     entities = {str(c.entity_path) for c in RrdReader(str(out / "build" / "graph.rrd")).store().stream().to_chunks()}
-    expected = {"/world/camera/image/rgb", "/world/trajectory", "/world/graph/nodes", "/world/graph/edges",
+    expected = {"/world/camera/image/rgb", "/world/trajectory", "/world/graph/edges/on", "/world/review/highlight",
                 "/review/crop", "/review/reshot", "/review/captions", "/review/reliability"}
     assert expected <= entities, expected - entities
-    assert any(e.startswith("/world/objects/") for e in entities)
+    graph = json.loads((out / "build" / "graph.json").read_text())
+    assert {f"/world/graph/{'background' if n['is_background'] else 'nodes'}/{n['id']}" for n in graph["nodes"]} <= entities
+    # the target: a tenth of the 541 MB the lap used to take, as BENCHMARKS.md measures
+    assert (out / "build" / "graph.rrd").stat().st_size <= 60e6
 
 
 def test_standard_scene_mapping_recall_and_duplicates(demo):

@@ -54,7 +54,7 @@ def test_a_simulated_capture_maps_to_objects_and_its_side_channel_knows_their_tr
     assert (tmp_path / "run" / "map_config.yaml").exists()
     entities = rrd_entities(tmp_path / "run" / "map.rrd")
     assert {"/world/camera", "/world/camera/image/rgb", "/world/camera/image/depth", "/world/trajectory"} <= entities
-    assert any(e.startswith("/world/objects/") for e in entities)
+    assert {f"/world/map/{o.id}" for o in result.objects} <= entities  # the final objects, nothing short-lived
 
 
 def test_simulated_providers_refuse_a_real_capture(team_shared, tmp_path):

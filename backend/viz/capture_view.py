@@ -132,7 +132,9 @@ def capture_blueprint():
                 name="TF tree, camera and depth (map frame)", origin="/",
                 # The simulator's instance ids are a 16-bit image too: the importer makes them a depth image.
                 contents=["/**", f"- {topics.SIM_INSTANCE.name}"],
-                spatial_information=rrb.SpatialInformation(target_frame=frames.MAP, show_axes=True),
+                # ROS's map frame is x forward, y left, z up (REP 103).
+                spatial_information=rrb.SpatialInformation(target_frame=frames.MAP, show_axes=True,
+                                                           axes=rr.ViewCoordinates.FLU),
                 overrides={topics.TF.name: axes(), topics.TF_STATIC.name: axes()},
             ),
             rrb.Vertical(

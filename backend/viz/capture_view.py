@@ -175,6 +175,9 @@ def _open_in_viewer(source: ViewSource, name: str, port: int) -> None:
     if source.kind == "capture":
         import rerun as rr
 
+        beside = Path(sys.executable).parent  # spawn() looks for `rerun` on PATH; a venv's is beside its Python
+        if shutil.which("rerun") is None and (beside / "rerun").is_file():
+            os.environ["PATH"] = f"{beside}{os.pathsep}{os.environ.get('PATH', '')}"
         recording = rr.RecordingStream(APPLICATION_ID)
         recording.spawn(port=port, default_blueprint=capture_blueprint())
         recording.send_recording_name(name)
@@ -185,7 +188,7 @@ def _open_in_viewer(source: ViewSource, name: str, port: int) -> None:
             recording.disconnect()
     else:  # the viewer reads the file itself (handing it to a viewer already on the port)
         subprocess.Popen([sys.executable, "-m", "rerun", "--port", str(port), str(source.files[0])],
-                         start_new_session=True)
+                         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def _save(source: ViewSource, name: str, out: Path) -> None:

@@ -2,7 +2,7 @@
 
 Rerun draws with wgpu; under Xvfb it needs the Composite extension (plain Xvfb draws black)
 and Mesa's Vulkan driver (software rendering: slow, but what a GPU-less server has). The
-machine needs `xvfb x11-apps imagemagick mesa-vulkan-drivers` (and `xdotool` to step the time
+machine needs `xvfb x11-apps imagemagick mesa-vulkan-drivers` (and `xdotool` to move the time
 cursor); `HeadlessViewer` says which one is missing.
 
 "Loaded" is measured as the moment the viewer goes idle: Rerun repaints only when something
@@ -79,19 +79,16 @@ class HeadlessViewer:
                 raise RuntimeError(f"the Rerun viewer exited with {self._viewer.returncode}")
         raise TimeoutError(f"the viewer was still busy after {timeout_s:.0f} s")
 
-    def keys(self, *keys: str, repeat: int = 1) -> None:
-        """Press keys in the viewer window (xdotool names: Left, Right, space). A click on the
-        empty top bar first gives the window the keyboard (there is no window manager)."""
-        _require("xdotool")
-        self.click(400, 18)
-        for _ in range(repeat):
-            subprocess.run(["xdotool", "key", "--delay", "60", *keys], env=self.env, check=True)
-        time.sleep(1.0)
-
     def click(self, x: int, y: int) -> None:
+        """A left click at screen pixel (x, y)."""
         _require("xdotool")
         subprocess.run(["xdotool", "mousemove", str(x), str(y), "click", "1"], env=self.env, check=True)
         time.sleep(1.0)
+
+    def scrub_to(self, step: int, steps: int) -> None:
+        """Put the time cursor on `step` of a sequence timeline of `steps` (0..steps-1) by clicking
+        the collapsed time panel's scrubber, which spans x 349..1489 on the 1600-pixel screen."""
+        self.click(round(349 + 1140 * step / max(steps - 1, 1)), 984)
 
     def screenshot(self, path: Path) -> Path:
         """The whole virtual screen as a PNG (the pointer parked in a corner first: no hover tooltips)."""

@@ -7,8 +7,8 @@ twice and writes two PNGs into --out:
 
 - `graph.png`: the finished scene graph alone, on the `frame` timeline, looking at the
   objects: every node's caption and every relation readable in the 3D view;
-- `review.png`: the recording's own layout on the `object` timeline, the time cursor stepped
-  (with the arrow key, as a user would) to an object that RAG re-captioned: it is highlighted
+- `review.png`: the recording's own layout on the `object` timeline, the time cursor moved
+  (with a click on the scrubber, as a user would) to an object that RAG re-captioned: it is highlighted
   in the map beside its crop, re-shot and caption card.
 
 Prints the viewer's load time for each. Needs `xvfb x11-apps imagemagick mesa-vulkan-drivers
@@ -80,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         seconds = viewer.open(recording, layout)
         print(f"graph view: loaded in {seconds:.1f} s -> {viewer.screenshot(args.out / 'graph.png')}")
         seconds = viewer.open(recording)
-        # The viewer opens at the last object; Left steps the time cursor back one object.
-        viewer.keys("Left", repeat=len(nodes) - 1 - step)
+        viewer.scrub_to(step, len(nodes))  # the viewer opens at the last object
         viewer.wait_idle()
         node = nodes[step]
         print(f"review of object {node['id']} ({node['consensus_caption']} -> {node['caption']}): loaded in "

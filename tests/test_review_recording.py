@@ -133,3 +133,16 @@ def test_a_bad_level_is_refused():
 
     with pytest.raises(ConfigError, match="level"):
         VizConfig(level="everything")
+
+
+def test_a_review_tile_keeps_the_crop_pixels_and_its_aspect():
+    import numpy as np
+
+    from backend.viz.rerun_graph import review_tile
+
+    crop = np.zeros((20, 10, 3), np.uint8)
+    crop[:, :5] = (255, 0, 0)
+    tile = review_tile(crop, side=40)
+    assert tile.shape == (40, 40, 3)
+    assert (tile[:, :10] == 32).all() and (tile[:, 30:] == 32).all()  # letterboxed left and right
+    assert (tile[:, 10:20] == (255, 0, 0)).all() and (tile[:, 20:30] == 0).all()  # each pixel now 2 x 2

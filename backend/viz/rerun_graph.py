@@ -39,6 +39,24 @@ HIGHLIGHT_COLOR = (255, 230, 0)
 CONTEXT_COLOR = (0, 230, 230)
 
 
+REVIEW_TILE_PX = 256
+"""Crops are shown letterboxed into a square of this side, so the review's 2D view keeps one
+frame from object to object (Rerun fits a view to the first image it shows)."""
+
+
+def review_tile(rgb: np.ndarray, side: int = REVIEW_TILE_PX) -> np.ndarray:
+    """`rgb` scaled (nearest neighbour: the provider's pixels, only larger) to fit a dark `side`-square, centred."""
+    import cv2
+
+    h, w = rgb.shape[:2]
+    scale = side / max(h, w, 1)
+    nh, nw = max(1, min(side, round(h * scale))), max(1, min(side, round(w * scale)))
+    tile = np.full((side, side, 3), 32, dtype=np.uint8)
+    y, x = (side - nh) // 2, (side - nw) // 2
+    tile[y:y + nh, x:x + nw] = cv2.resize(np.ascontiguousarray(rgb[..., :3]), (nw, nh), interpolation=cv2.INTER_NEAREST)
+    return tile
+
+
 def reliability_color(reliability: float) -> np.ndarray:
     """Red (0) through yellow to green (1)."""
     r = float(np.clip(reliability, 0.0, 1.0))
@@ -167,9 +185,9 @@ def _log_review(log: RerunLog, graph: SceneGraph, semantics: Sequence[ObjectSema
         else:
             s.log("world/review/context", rr.Clear(recursive=False))
         if item.crop_queries:
-            s.log("review/crop", rr.Image(item.crop_queries[item.best_crop].rgb).compress(jpeg_quality=90))
+            s.log("review/crop", rr.Image(review_tile(item.crop_queries[item.best_crop].rgb)).compress(jpeg_quality=90))
             for k, query in enumerate(item.crop_queries):
-                s.log(f"review/crops/{k}", rr.Image(query.rgb).compress(jpeg_quality=90))
+                s.log(f"review/crops/{k}", rr.Image(review_tile(query.rgb)).compress(jpeg_quality=90))
         else:
             s.log("review/crop", rr.Clear(recursive=False))
         if item.reshot is not None:

@@ -20,8 +20,6 @@ networkx-json is `networkx.node_link_data(G, edges="edges")`; read it back with
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated, Literal, Optional
@@ -30,6 +28,7 @@ from tyro.conf import Positional, arg
 
 from backend.graph.run_graph import load_run_graph
 from backend.graph.scene_graph import SceneGraph
+from shared.atomic_file import atomic_path
 
 SYMMETRIC_RELATIONS = ("near",)
 """Relations that hold both ways; the others read "source relation target" only."""
@@ -106,14 +105,8 @@ def to_graphml_graph(graph: SceneGraph, source: str = ""):
 
 def _write_atomically(path: Path, write) -> None:
     """`write(file)` into a temporary file beside `path`, then put it in place (a failure leaves `path` as it was)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        write(f)
 
 
 def export_graph(config: ExportConfig) -> tuple[Path, SceneGraph, int]:

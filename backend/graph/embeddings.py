@@ -20,8 +20,6 @@ file records. The file (numpy .npz, no pickles):
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Optional
@@ -31,6 +29,7 @@ import numpy as np
 from backend.graph.scene_graph import Node, SceneGraph
 from backend.models import ModelsConfig, TextEncoderConfig
 from backend.perception.embedding import MINILM_DIM, TextEncoding
+from shared.atomic_file import atomic_path
 from shared.errors import InputError
 
 NODE_EMBEDDINGS = "node_embeddings.npz"
@@ -140,14 +139,9 @@ class NodeEmbeddings:
     def save(self, path: Path) -> Path:
         """Write atomically: a failed write leaves an earlier file as it was."""
         path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, ids=np.asarray(self.ids, dtype=np.int64), vectors=np.asarray(self.vectors, dtype=np.float32),
-                         texts=np.asarray(self.texts, dtype=str), encoder=np.asarray(self.spec.to_json()))
-            os.replace(tmp, path)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, ids=np.asarray(self.ids, dtype=np.int64), vectors=np.asarray(self.vectors, dtype=np.float32),
+                     texts=np.asarray(self.texts, dtype=str), encoder=np.asarray(self.spec.to_json()))
         return path
 
     @classmethod

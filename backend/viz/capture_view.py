@@ -45,6 +45,7 @@ from tyro.conf import Positional, arg
 
 from shared import frames, topics
 from shared.capture.layout import METADATA_FILE, capture_files
+from shared.atomic_file import atomic_path
 from shared.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
@@ -195,16 +196,11 @@ def _save(source: ViewSource, name: str, out: Path) -> None:
     out = Path(out)
     if any(out.resolve() == f.resolve() for f in source.files):
         raise ConfigError(f"--save {out} is the recording being viewed; choose another file")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.partial")
-    try:  # written beside, then moved into place: a failure leaves an earlier file at `out` as it was
+    with atomic_path(out) as partial:  # a failure leaves an earlier file at `out` as it was
         if source.kind == "capture":
             save_capture_recording(source.files, partial, name)
         else:
             shutil.copyfile(source.files[0], partial)
-        os.replace(partial, out)
-    finally:
-        partial.unlink(missing_ok=True)
 
 
 def view(config: ViewConfig) -> ViewSource:

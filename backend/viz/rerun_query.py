@@ -11,13 +11,13 @@ so `rerun RUN/graph.rrd RUN/query.rrd` shows the highlights in the scene graph's
 
 from __future__ import annotations
 
-import os
-import tempfile
 import uuid
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
+
+from shared.atomic_file import atomic_path
 
 APPLICATION_ID = "rag3dsg"
 """backend/viz/rerun_log.py's RerunLog default, which graph.rrd is written with."""
@@ -52,10 +52,8 @@ def write_query_rrd(run_dir: Path, text: str, hits: Sequence, path: Optional[Pat
     joined = recording_id_of(run_dir / "graph.rrd") if (run_dir / "graph.rrd").is_file() else None
     stream = rr.RecordingStream(APPLICATION_ID, recording_id=joined or str(uuid.uuid4()),
                                 send_properties=joined is None)  # joining graph.rrd: leave its name and start time
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
-    os.close(fd)
-    try:
-        stream.save(tmp)
+    with atomic_path(path) as tmp:
+        stream.save(str(tmp))
         if joined is None:
             stream.send_recording_name("query")
             stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -70,7 +68,4 @@ def write_query_rrd(run_dir: Path, text: str, hits: Sequence, path: Optional[Pat
         stream.log("query/results", rr.TextDocument(card, media_type=rr.MediaType.MARKDOWN), static=True)
         stream.flush()
         stream.disconnect()
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
     return path

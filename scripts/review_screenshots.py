@@ -34,11 +34,12 @@ def graph_blueprint(nodes: list[dict]):
     import rerun.blueprint as rrb
 
     objects = [n for n in nodes if not n["is_background"]] or nodes
-    centers = np.array([n["center"] for n in objects])
-    low, high = centers.min(axis=0), centers.max(axis=0)
+    centers, halves = np.array([n["center"] for n in objects]), np.array([n["extent"] for n in objects]) / 2
+    low, high = (centers - halves).min(axis=0), (centers + halves).max(axis=0)
     target = (low + high) / 2
     span = float(max(np.linalg.norm(high - low), 1.0))
-    eye = target + np.array([-0.35, -0.75, 0.55]) * span
+    direction = np.array([-0.4, -0.8, 0.65])
+    eye = target + direction / np.linalg.norm(direction) * 0.9 * span
     return rrb.Blueprint(
         rrb.Spatial3DView(origin="world", name="scene graph",
                           contents=["+ world/**", "- world/camera/**", "- world/review/**"],

@@ -31,7 +31,7 @@ import numpy as np
 from backend.graph.scene_graph import Node, SceneGraph
 from backend.mapping.objects import MapObject
 from backend.semantics.stage import ObjectSemantics
-from backend.viz.rerun_log import RerunLog, png_image, subsample
+from backend.viz.rerun_log import LINE_RADIUS, POINT_RADIUS, RerunLog, png_image, subsample
 
 RELATION_COLORS = {"on": (80, 160, 255), "in": (255, 120, 40), "part of": (200, 80, 255), "near": (170, 170, 170)}
 BACKGROUND_COLOR = (150, 150, 150)
@@ -118,17 +118,22 @@ def _why(item: ObjectSemantics, by_id: dict[int, Node]) -> str:
 
 
 def caption_card(item: ObjectSemantics, node: Node, by_id: dict[int, Node]) -> str:
-    lines = [f"### object {item.object_id}: {node.caption}", ""]
-    sims = list(item.consensus.similarities) if item.consensus is not None else []
-    chosen = set(item.consensus.consensus_indices) if item.consensus is not None else set()
-    lines.append("| crop | caption | similarity to re-shot | consensus |")
-    lines.append("| --- | --- | --- | --- |")
-    for i, caption in enumerate(item.crop_captions):
-        sim = f"{sims[i]:.2f}" if i < len(sims) else ""
-        lines.append(f"| {i}{' (best)' if i == item.best_crop else ''} | {caption} | {sim} | {'yes' if i in chosen else ''} |")
+    """The review's markdown: what each crop was called, what was compared with what, and the
+    caption before and after RAG with the reason."""
+    crops = ", ".join(f"{c}{' (best)' if i == item.best_crop else ''}" for i, c in enumerate(item.crop_captions))
+    lines = [f"### object {item.object_id}: {node.caption}", "", f"- crop captions: {crops or 'none'}",
+             f"- re-shot caption: {item.reshot_caption if item.reshot_caption is not None else 'none (no re-shot)'}"]
+    consensus = item.consensus
+    if consensus is not None:
+        against = "the re-shot caption" if consensus.reference == "reshot" else \
+            f"the medoid crop caption \"{consensus.reference_caption}\" (the re-shot named nothing, or there was none)"
+        lines += ["", f"compared with {against}; answers that named nothing are left out:", "",
+                  "| caption | similarity | consensus |", "| --- | --- | --- |"]
+        chosen = set(consensus.consensus_indices)
+        lines += [f"| {c} | {sim:.2f} | {'yes' if i in chosen else ''} |"
+                  for i, (c, sim) in enumerate(zip(consensus.crop_captions, consensus.similarities))]
+        lines.append("")
     lines += [
-        "",
-        f"- re-shot caption: {item.reshot_caption}",
         f"- before RAG (consensus): **{item.consensus_caption}** ({item.merge_rule or 'no rule'})",
         f"- reliability: {item.reliability:.3f}",
         f"- after RAG (final): **{item.final_caption}** ({item.caption_rule})",
@@ -144,13 +149,13 @@ def _log_nodes(log: RerunLog, graph: SceneGraph, objects: Sequence[MapObject]) -
         entity = node_entity(node)
         color = np.array(BACKGROUND_COLOR, np.uint8) if node.is_background else reliability_color(node.reliability)
         s.log(entity, rr.Boxes3D(centers=[node.center], sizes=[np.maximum(node.extent, 1e-3)], colors=[color],
-                                 labels=[f"{node.id}: {node.caption}"], show_labels=not node.is_background, radii=0.008),
+                                 labels=[f"{node.id}: {node.caption}"], show_labels=not node.is_background, radii=LINE_RADIUS),
               static=True)
         obj = points.get(node.id)
         if obj is not None and len(obj.points):
             keep = subsample(np.arange(len(obj.points)), log.config.max_points_per_object)
             colors = obj.colors[keep] if obj.colors is not None and len(obj.colors) == len(obj.points) else color
-            s.log(f"{entity}/points", rr.Points3D(obj.points[keep], colors=colors, radii=0.006), static=True)
+            s.log(f"{entity}/points", rr.Points3D(obj.points[keep], colors=colors, radii=POINT_RADIUS), static=True)
 
 
 def _log_edges(log: RerunLog, graph: SceneGraph) -> None:
@@ -162,7 +167,7 @@ def _log_edges(log: RerunLog, graph: SceneGraph) -> None:
         vectors = np.array([centers[e.target] for e in edges]) - origins
         s.log(relation_entity(relation), rr.Arrows3D(origins=origins, vectors=vectors, colors=[RELATION_COLORS[relation]],
                                                      labels=[relation] * len(edges), show_labels=relation != "near",
-                                                     radii=0.006), static=True)
+                                                     radii=-1.5), static=True)
 
 
 def _log_review(log: RerunLog, graph: SceneGraph, semantics: Sequence[ObjectSemantics]) -> None:
@@ -175,12 +180,12 @@ def _log_review(log: RerunLog, graph: SceneGraph, semantics: Sequence[ObjectSema
         s.log("review/crops", rr.Clear(recursive=True))
         s.log("review/reshot_views", rr.Clear(recursive=True))
         s.log("world/review/highlight", rr.Boxes3D(centers=[node.center], sizes=[np.asarray(node.extent) * 1.1 + 0.05],
-                                                   colors=[HIGHLIGHT_COLOR], radii=0.03, show_labels=True,
+                                                   colors=[HIGHLIGHT_COLOR], radii=-4.0, show_labels=True,
                                                    labels=[f"reviewing {node.id}: {node.caption}"]))
         anchor = by_id.get(item.rag_anchor) if item.rag_anchor is not None else None
         if anchor is not None:
             s.log("world/review/context", rr.Boxes3D(centers=[anchor.center], sizes=[np.asarray(anchor.extent) + 0.05],
-                                                     colors=[CONTEXT_COLOR], radii=0.015, show_labels=True,
+                                                     colors=[CONTEXT_COLOR], radii=-3.0, show_labels=True,
                                                      labels=[f"context {anchor.id}: {anchor.caption}"]))
         else:
             s.log("world/review/context", rr.Clear(recursive=False))

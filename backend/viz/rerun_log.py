@@ -71,6 +71,12 @@ class VizConfig:
             raise ConfigError(f"VizConfig.jpeg_quality must be in 1..100, got {self.jpeg_quality}")
 
 
+# Line and point sizes in screen points (Rerun reads a negative radius so): a room of 2 m and an
+# office of 15 m then read alike at any zoom, where metric radii swamp a small scene.
+POINT_RADIUS = -1.5
+LINE_RADIUS = -1.0
+
+
 def object_color(object_id: int) -> np.ndarray:
     """A stable, distinct RGB colour per object id (golden-ratio hue walk)."""
     import colorsys
@@ -162,13 +168,13 @@ class RerunLog:
         s.log("mapping/objects", rr.Clear(recursive=True))
         for obj in objects:
             s.log(f"mapping/objects/{obj.id}", rr.Points3D(subsample(obj.points, self.config.max_points_per_object),
-                                                           colors=object_color(obj.id), radii=0.004))
+                                                           colors=object_color(obj.id), radii=POINT_RADIUS))
 
     def log_trajectory(self) -> None:
         """The camera path of the whole capture, once (static)."""
         if len(self._trajectory) > 1:
             self.stream.log("world/trajectory", self.rr.LineStrips3D([np.array(self._trajectory)], colors=[[255, 200, 0]],
-                                                                    radii=0.01), static=True)
+                                                                    radii=-2.0), static=True)
 
     def log_final_map(self, objects: Sequence[MapObject]) -> None:
         """The map as mapping ended (static): each object's points in their colours and a box
@@ -177,7 +183,7 @@ class RerunLog:
         for obj in objects:
             keep = subsample(np.arange(len(obj.points)), self.config.max_points_per_object)
             colors = obj.colors[keep] if obj.colors is not None and len(obj.colors) == len(obj.points) else object_color(obj.id)
-            s.log(f"world/map/{obj.id}", rr.Points3D(obj.points[keep], colors=colors, radii=0.006), static=True)
+            s.log(f"world/map/{obj.id}", rr.Points3D(obj.points[keep], colors=colors, radii=POINT_RADIUS), static=True)
             label = obj.labels.most_common(1)[0][0] if obj.labels else "unlabelled"
             s.log(f"world/map/{obj.id}/box", rr.Boxes3D(centers=[obj.center()], sizes=[np.maximum(obj.extent(), 1e-3)],
                                                         colors=[object_color(obj.id)], labels=[f"{obj.id}: {label}"],

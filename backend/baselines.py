@@ -41,6 +41,7 @@ def conceptgraphs_style(config: BuildConfig, out: Path) -> BaselineRun:
     synthetic world beside the capture. Other settings (providers, ingest, edges) are `config`'s."""
     config = copy.deepcopy(config)
     config.out = Path(out)
+    config.overwrite = True  # the baseline's own scratch map, made again on every call
     config.fusion.method = "fixed_voxel"
     config.semantics.mode = "passive"
     config.viz.enabled = False

@@ -96,6 +96,9 @@ ch110:
   max_payload_size: 506
   # Lock the port (flock) so no second process reads bytes meant for the agent.
   exclusive: true
+  # `edge-agent run` fails (one line, no capture) when the port is not there at the start; False
+  # starts anyway and waits for the device in the background.
+  require_device_at_start: true
 # Where FAST-LIO2's odometry arrives on Zenoh.
 lio:
   # Zenoh key of FAST-LIO2's /Odometry as zenoh-bridge-ros2dds publishes it.

@@ -11,7 +11,8 @@ twice and writes two PNGs into --out:
   (with a click on the scrubber, as a user would) to an object that RAG re-captioned: it is highlighted
   in the map beside its crop, re-shot and caption card.
 
-Prints the viewer's load time for each. Needs `xvfb x11-apps imagemagick mesa-vulkan-drivers
+With `--capture CAPTURE`, also `capture.png`: the capture as `rag3dsg view` lays it out (TF
+tree, camera, depth cloud, colour and depth images, IMU). Prints the viewer's load time for each. Needs `xvfb x11-apps imagemagick mesa-vulkan-drivers
 xdotool`.
 """
 
@@ -67,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="a build's run directory (graph.json, graph.rrd)")
     parser.add_argument("--out", type=Path, default=Path("docs/images"))
+    parser.add_argument("--capture", type=Path, default=None,
+                        help="also shoot this capture as `rag3dsg view` lays it out (capture.png)")
     parser.add_argument("--display", default=":99")
     args = parser.parse_args(argv)
     recording, graph_file = args.run / "graph.rrd", args.run / "graph.json"
@@ -86,6 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         node = nodes[step]
         print(f"review of object {node['id']} ({node['consensus_caption']} -> {node['caption']}): loaded in "
               f"{seconds:.1f} s -> {viewer.screenshot(args.out / 'review.png')}")
+        if args.capture is not None:
+            from backend.viz.capture_view import ViewConfig, view
+
+            saved = Path(tmp) / "capture.rrd"
+            view(ViewConfig(path=args.capture, save=saved))
+            seconds = viewer.open(saved)
+            print(f"capture {args.capture}: loaded in {seconds:.1f} s -> {viewer.screenshot(args.out / 'capture.png')}")
     return 0
 
 

@@ -77,6 +77,33 @@ def test_the_recording_reads_back_with_rerun_and_holds_the_review(demo):
     assert (out / "build" / "graph.rrd").stat().st_size <= 60e6
 
 
+def test_query_finds_the_demo_chairs_and_the_graphml_export_loads(demo, tmp_path):
+    """`rag3dsg query RUN "something to sit on"`: every node that is a chair in the world's ground
+    truth ranks in the top 3; the control is a query about something else, which ranks them below
+    its top 3. The GraphML export reads back into networkx with every node and near both ways."""
+    import networkx as nx
+
+    from backend.eval.scoring import EvalConfig, run_eval
+    from backend.graph.query import QueryConfig, run_query
+
+    out, _, _ = demo
+    run = out / "build"
+    score, _ = run_eval(EvalConfig(run=run, gt=out / "sim" / "world.json", out=tmp_path / "eval.json"))
+    chairs = {n.id for n in score.node_scores if n.gt_category and "chair" in n.gt_category}
+    assert chairs, "the office has chairs"
+    top = {h.node.id for h in run_query(QueryConfig(run=run, text="something to sit on", top_k=3)).hits}
+    assert chairs <= top, (chairs, top)
+    control = {h.node.id for h in run_query(QueryConfig(run=run, text="something to read", top_k=3)).hits}
+    assert not chairs & control, (chairs, control)
+    assert subprocess.run([sys.executable, "-m", "backend.cli", "export", str(run), "--format", "graphml", "--out",
+                           str(tmp_path / "g.graphml")], capture_output=True, text=True).returncode == 0
+    g = nx.read_graphml(tmp_path / "g.graphml")
+    graph = json.loads((run / "graph.json").read_text())
+    assert g.number_of_nodes() == len(graph["nodes"])
+    near = [(e["source"], e["target"]) for e in graph["edges"] if e["relation"] == "near"]
+    assert near and all(g.has_edge(str(t), str(s)) and g.has_edge(str(s), str(t)) for s, t in near)
+
+
 def test_standard_scene_mapping_recall_and_duplicates(demo):
     out, _, _ = demo
     mapping = json.loads((out / "build" / "metrics.json").read_text())["mapping"]

@@ -60,7 +60,7 @@ def convert_command(args: Sequence[str]) -> int:
     config = parse_cli(ConvertCommandConfig, list(args), prog="rag3dsg convert",
                        description="Convert a public RGB-D dataset (7scenes, tum, replica, scannet) into an edge-agent "
                                    "capture (rosbag2 directory of MCAP files).")
-    summary = convert(config.format, config.src, config.out, config)
+    summary = convert(config.format, config.src, config.out, config, config.overwrite)
     print(f"wrote {summary.capture_dir}: {summary.frames_written} frames from {config.format} {summary.source}")
     for note in summary.notes:
         print(f"  note: {note}")

@@ -165,7 +165,7 @@ def converted(monkeypatch):
 
     calls = []
 
-    def fake_convert(format, src, out, config):
+    def fake_convert(format, src, out, config, overwrite=False):
         calls.append((format, Path(src), Path(out), config))
         raise KeyboardInterrupt  # stop here: the arguments are what is tested
 

@@ -51,7 +51,7 @@ def test_seven_scenes_excerpt_round_trips(team_shared, tmp_path):
     # The depth as the files hold it (the registered default is tested in test_convert_registration.py).
     summary = convert("7scenes", src, tmp_path / "kitchen", ConvertConfig(max_frames=20, register_depth=False))
     assert summary.frames_written == 20 and summary.capture_dir == tmp_path / "kitchen"
-    assert not any(p.name.endswith(".converting") for p in tmp_path.iterdir())
+    assert not any(p.name.startswith(".kitchen.") for p in tmp_path.iterdir())  # no staging folder left
     counts = _topic_counts(summary.capture_dir)  # rosbags opens it
     for topic in ("/camera/color/image_raw/compressed", "/camera/aligned_depth_to_color/image_raw",
                   "/camera/color/camera_info", "/camera/pose", "/camera/pose_status"):

@@ -127,6 +127,30 @@ def test_live_refuses_a_non_empty_run_directory_before_it_follows_anything(earli
     assert tree(earlier_run) == before
 
 
+def test_convert_replaces_an_earlier_capture_only_with_overwrite_and_only_once_complete(tmp_path, capsys):
+    import shutil
+
+    from tests.test_convert import _tum  # a small TUM RGB-D sequence of real PNG files
+
+    src = _tum(tmp_path)
+    capture = tmp_path / "capture"
+    assert rag3dsg(["convert", "tum", str(src), "--out", str(capture)]) == 0
+    before = tree(capture)
+    capsys.readouterr()
+    assert rag3dsg(["convert", "tum", str(src), "--out", str(capture)]) == 2
+    assert "--overwrite" in one_line_error(capsys, "rag3dsg convert")
+    # a sequence whose second colour image is cut off fails while its frames are written
+    broken = tmp_path / "rgbd_dataset_freiburg1_cut"
+    shutil.copytree(src, broken)
+    image = sorted((broken / "rgb").glob("*.png"))[1]
+    image.write_bytes(image.read_bytes()[:60])
+    assert rag3dsg(["convert", "tum", str(broken), "--out", str(capture), "--overwrite"]) == 2
+    assert "could not decode" in one_line_error(capsys, "rag3dsg convert")
+    assert tree(capture) == before and leftovers(capture) == []
+    assert rag3dsg(["convert", "tum", str(src), "--out", str(capture), "--overwrite", "--max-frames", "2"]) == 0
+    assert tree(capture) != before and leftovers(capture) == []
+
+
 # the mechanism (shared/run_dir.py) --------------------------------------------------------------
 @pytest.mark.parametrize("failure", [RuntimeError("disk on fire"), KeyboardInterrupt()])
 def test_a_staged_run_that_fails_leaves_the_earlier_one_and_no_partial(earlier_run, failure):

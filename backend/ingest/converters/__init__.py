@@ -20,6 +20,7 @@ from backend.ingest.converters.writer import (
     ConvertSummary,
     DatasetFrame,
     DatasetIndex,
+    check_capture_out,
     write_capture,
 )
 from shared.errors import ConfigError
@@ -60,7 +61,9 @@ class ConvertCommandConfig(ConvertConfig):
     src: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="SRC")]]
     """The dataset's folder."""
     out: Path
-    """The capture directory to create (it must not exist, or be empty)."""
+    """The capture directory to create (it must not exist, or be empty, unless --overwrite)."""
+    overwrite: bool = False
+    """Replace a capture converted earlier at --out (only once the new one is complete)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -68,16 +71,19 @@ class ConvertCommandConfig(ConvertConfig):
             raise ConfigError(f"unknown dataset format {self.format!r}; known formats: {', '.join(sorted(FORMATS))}")
 
 
-def convert(format: str, src: Path, out: Path, config: ConvertConfig | None = None) -> ConvertSummary:
-    """Convert the dataset at `src` (layout `format`, a FORMATS key) into a capture directory `out`."""
+def convert(format: str, src: Path, out: Path, config: ConvertConfig | None = None,
+            overwrite: bool = False) -> ConvertSummary:
+    """Convert the dataset at `src` (layout `format`, a FORMATS key) into a capture directory `out`
+    (with `overwrite`, in place of a capture converted there before)."""
     config = config or ConvertConfig()
     if format not in FORMATS:
         raise ConfigError(f"unknown dataset format {format!r}; known formats: {', '.join(sorted(FORMATS))}")
     src = Path(src)
     if not src.exists():
         raise FileNotFoundError(f"dataset folder {src} does not exist")
+    check_capture_out(Path(out), src, overwrite)  # before the dataset is read
     index = FORMATS[format].read_index(src, config)
-    return write_capture(index, src, Path(out), config)
+    return write_capture(index, src, Path(out), config, overwrite)
 
 
 __all__ = ["FORMATS", "ConvertCommandConfig", "ConvertConfig", "ConvertSummary", "DatasetFormat", "DatasetFrame",

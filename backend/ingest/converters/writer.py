@@ -13,8 +13,8 @@ optical frame lands on the dataset's pose (base_link is a nominal robot under th
 dataset has no IMU or LiDAR, their frames are only where the mounts put them). Beside the
 MCAP files, conversion.json records the source, the frames and the rotation T_map_dataset, so
 results can be taken back into the dataset's frame (e.g. to score against its ground truth).
-The capture is written into a staging folder beside `out` and moved into place once complete,
-so an interrupted conversion leaves no half capture.
+The capture is written into a staging folder beside `out` and moved into place once complete
+(shared/run_dir.py), so an interrupted conversion leaves no half capture and an earlier one as it was.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from __future__ import annotations
 import errno
 import json
 import logging
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -39,6 +38,7 @@ from backend.ingest.converters.registration import DepthToColor
 from shared.camera import CameraIntrinsics
 from shared.se3 import Pose
 from shared.errors import ConfigError, InputError
+from shared.run_dir import check_run_dir, staged_run_dir
 
 log = logging.getLogger(__name__)
 
@@ -265,11 +265,17 @@ def depth_to_mm(raw: np.ndarray, scale: float, invalid: int | None, where: Path)
     return mm
 
 
-def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertConfig) -> ConvertSummary:
-    """Write the frames of `index` (stride and max_frames applied) as a capture at `out`."""
+def check_capture_out(out: Path, source: Path, overwrite: bool = False) -> None:
+    """May a conversion write `out`? Absent or empty, or with `overwrite` a capture converted before."""
+    check_run_dir(out, overwrite, (CONVERSION_RECORD,), reads=[source], may_replace_capture=True)
+
+
+def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertConfig,
+                  overwrite: bool = False) -> ConvertSummary:
+    """Write the frames of `index` (stride and max_frames applied) as a capture at `out`; an earlier
+    converted capture there is replaced (with `overwrite`) only once the new one is complete."""
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise FileExistsError(f"{out} already exists and is not an empty directory; choose another --out")
+    check_capture_out(out, source, overwrite)
     name = config.capture_name or out.name
     if not CAPTURE_NAME.match(name):
         raise ConfigError(f"capture name {name!r} (from --out {out}) {CAPTURE_NAME_RULE}; "
@@ -289,13 +295,11 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
     for note in notes:
         log.info("%s: %s", index.format, note)
 
-    staging = out.parent / f".{out.name}.converting"
-    if staging.exists():
-        shutil.rmtree(staging)
-    recorder = McapRecorder(RecorderConfig(output_dir=staging, capture_name=name, min_free_disk_bytes=0,
-                                           resume_free_disk_bytes=0))
     intrinsics = index.intrinsics
-    try:
+    with staged_run_dir(out, overwrite, (CONVERSION_RECORD,), reads=[source], may_replace_capture=True) as work:
+        # The recorder makes a directory named like its files; what it holds becomes the staged capture.
+        recorder = McapRecorder(RecorderConfig(output_dir=work / ".recording", capture_name=name, min_free_disk_bytes=0,
+                                               resume_free_disk_bytes=0))
         with recorder:
             _write_static_tf(recorder, chosen[0].stamp_ns)
             for frame in chosen:
@@ -304,16 +308,14 @@ def write_capture(index: DatasetIndex, source: Path, out: Path, config: ConvertC
                     break
         if recorder.stopped_reason:  # the disk filled (or fell below the recorder's hard floor): no partial capture
             raise OSError(errno.ENOSPC, f"converting into {out} stopped after part of the frames: {recorder.stopped_reason}")
-        if out.exists():
-            out.rmdir()
-        out.parent.mkdir(parents=True, exist_ok=True)
         summary = ConvertSummary(format=index.format, source=Path(source), capture_dir=out, frames_written=len(chosen),
                                  first_stamp_ns=chosen[0].stamp_ns, last_stamp_ns=chosen[-1].stamp_ns,
                                  intrinsics=intrinsics, skipped=skipped, notes=notes, up=up)
         _write_record(recorder.capture_dir / CONVERSION_RECORD, summary)
-        recorder.capture_dir.rename(out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        for item in recorder.capture_dir.iterdir():
+            item.rename(work / item.name)
+        recorder.capture_dir.rmdir()
+        recorder.capture_dir.parent.rmdir()
     return summary
 
 

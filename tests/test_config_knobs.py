@@ -89,7 +89,7 @@ def test_the_build_hands_the_mapping_delta_sample_to_candidates_and_the_judge(mo
         seen["providers"] = (context.edges, context.delta_sample, context.models)
         return None
 
-    def fake_build_edges(objects, semantics, judge, config, delta_sample):
+    def fake_build_edges(objects, semantics, judge, config, delta_sample, progress=None):
         seen["edges"] = (config, delta_sample)
         seen["judge"] = (judge.proximity, judge.delta_sample)
         return []

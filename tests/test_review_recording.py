@@ -49,6 +49,7 @@ def review_build(capture, tmp_path_factory):
     return result, read_recording(result.out / "graph.rrd")
 
 
+@pytest.mark.slow  # a whole small build (about 30 s); .ci/run runs the slow lane too
 def test_every_node_is_its_own_entity_labelled_with_its_final_caption(review_build):
     result, rec = review_build
     graph = json.loads((result.out / "graph.json").read_text())
@@ -64,6 +65,7 @@ def test_every_node_is_its_own_entity_labelled_with_its_final_caption(review_bui
     assert not any(e.startswith(("/world/objects", "/mapping")) for e in rec)
 
 
+@pytest.mark.slow  # a whole small build (about 30 s); .ci/run runs the slow lane too
 def test_edges_carry_their_relation_and_near_lives_apart(review_build):
     result, rec = review_build
     graph = json.loads((result.out / "graph.json").read_text())
@@ -76,6 +78,7 @@ def test_edges_carry_their_relation_and_near_lives_apart(review_build):
         assert column(rec[entity], "Arrows3D:labels") == [relation] * count, entity
 
 
+@pytest.mark.slow  # a whole small build (about 30 s); .ci/run runs the slow lane too
 def test_the_review_walks_the_objects_on_its_own_timeline(review_build):
     result, rec = review_build
     steps = len(result.graph.nodes)
@@ -91,6 +94,7 @@ def test_the_review_walks_the_objects_on_its_own_timeline(review_build):
     assert highlight == [f"reviewing {n.id}: {n.caption}" for n in result.graph.nodes]
 
 
+@pytest.mark.slow  # a whole small build (about 30 s); .ci/run runs the slow lane too
 def test_review_level_logs_colour_every_frame_and_encoded_depth_at_its_stride(review_build):
     result, rec = review_build
     frames = result.map.frames
@@ -112,6 +116,7 @@ def test_depth_png_keeps_millimetres():
     assert back.dtype == np.uint16 and back.tolist() == [[0, 1235], [0, 7500]]  # rounded to the millimetre; NaN is no depth
 
 
+@pytest.mark.slow  # two small maps, 10 s
 @pytest.mark.parametrize("level", ["summary", "debug"])
 def test_the_level_decides_what_goes_in(capture, tmp_path, level):
     config = simulated_build(MapConfig(capture=capture, out=tmp_path / "map"), frame_stride=4)

@@ -55,7 +55,19 @@ def _exit_code(code: object) -> int:
 
 
 def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Sequence[str] | None = None) -> int:
-    """Run `prog COMMAND args...`; return the process exit code (2 for a usage or user error)."""
+    """Run `prog COMMAND args...`; return the process exit code (2 for a usage or user error).
+    A reader that stops early (`rag3dsg build --help | head`) ends the output quietly."""
+    try:
+        return _dispatch(prog, commands, argv)
+    except BrokenPipeError:
+        import os
+
+        # Python would print a traceback flushing stdout at exit; point it at /dev/null instead.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports it
+
+
+def _dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Sequence[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage(prog, commands))

@@ -326,3 +326,16 @@ def test_a_value_error_in_a_command_is_a_bug_and_keeps_its_traceback():
     assert result.returncode == 1
     assert "Traceback (most recent call last)" in result.stderr and "ValueError: boom" in result.stderr
     assert "error: boom" not in result.stderr
+
+
+def test_a_reader_that_stops_early_gets_no_traceback():
+    """`rag3dsg build --help-all | head -1`: the pipe closes under the help; no BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    process = subprocess.Popen([sys.executable, "-m", "backend.cli", "build", "--help-all"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, bufsize=0)
+    assert process.stdout.read(10)
+    process.stdout.close()
+    stderr = process.stderr.read().decode()
+    assert process.wait(60) in (0, 141) and "Traceback" not in stderr and "BrokenPipe" not in stderr, stderr

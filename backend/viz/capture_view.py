@@ -33,7 +33,6 @@ frame (map for the 3D view, the image plane for the 2D views) and opens on messa
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 import subprocess
 import sys
@@ -176,9 +175,9 @@ def _open_in_viewer(source: ViewSource, name: str, port: int) -> None:
     if source.kind == "capture":
         import rerun as rr
 
-        beside = Path(sys.executable).parent  # spawn() looks for `rerun` on PATH; a venv's is beside its Python
-        if shutil.which("rerun") is None and (beside / "rerun").is_file():
-            os.environ["PATH"] = f"{beside}{os.pathsep}{os.environ.get('PATH', '')}"
+        from backend.viz.rerun_log import viewer_on_path
+
+        viewer_on_path()
         recording = rr.RecordingStream(APPLICATION_ID)
         recording.spawn(port=port, default_blueprint=capture_blueprint())
         recording.send_recording_name(name)

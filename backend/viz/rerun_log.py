@@ -101,6 +101,18 @@ def depth_png(depth_m: np.ndarray) -> bytes:
     return png.tobytes()
 
 
+def viewer_on_path() -> None:
+    """Rerun's spawn() looks for the `rerun` viewer on PATH only; a venv's sits beside its Python,
+    which is not on PATH when the command is run as .venv/bin/rag3dsg. Put it there."""
+    import os
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent
+    if shutil.which("rerun") is None and (beside / "rerun").is_file():
+        os.environ["PATH"] = f"{beside}{os.pathsep}{os.environ.get('PATH', '')}"
+
+
 def png_image(rgb: np.ndarray):
     """An RGB image as a lossless PNG for Rerun: for renders (flat colours compress well, and
     the review shows exactly the pixels a provider was given)."""
@@ -126,7 +138,8 @@ class RerunLog:
         self.stream = rr.RecordingStream(application_id)
         self.stream.send_recording_name(recording_name)
         if config.spawn_viewer:
-            self.stream.spawn()
+            viewer_on_path()
+            self.stream.spawn(default_blueprint=default_blueprint)
         self.stream.save(str(self.path), default_blueprint=default_blueprint)
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._trajectory: list[np.ndarray] = []

@@ -42,6 +42,11 @@ def test_demo_completes_and_prints_its_summary(demo):
     print(f"demo took {seconds:.0f} s")
     for row in ("synthetic world", "edge agent capture", "mapping", "semantics", "edges", "outputs"):
         assert row in result.stdout
+    # on a pipe (as `rag3dsg demo | cat`): a start and an end line per stage, no bars
+    for stage, unit in (("rendering", "frames"), ("edge agent", "frames"), ("mapping", "frames"),
+                        ("semantics", "objects"), ("edges", "pairs")):
+        assert f"{stage}: started" in result.stderr and f" {unit} in " in result.stderr, stage
+    assert "writing graph: done in" in result.stderr and "\r" not in result.stderr and "it/s" not in result.stderr
     assert (out / "sim" / "world.json").exists() and (out / "capture" / "world.json").exists()
     assert any((out / "capture").glob("*.mcap"))
     for name in ("graph.json", "metrics.json", "graph.rrd", "build_config.yaml", "objects.json"):

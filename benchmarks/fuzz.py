@@ -419,6 +419,11 @@ def recorded_messages() -> list[tuple[str, str, bytes]]:
         (topics.IMU, messages.imu(stamp, frames.IMU, [0.0, 0.0, 9.81], [0.0, 0.0, 0.1])),
         (topics.LIO_ODOMETRY, messages.odometry(stamp, frames.LIO_WORLD, frames.LIO_BODY, pose, [0.3, 0, 0], [0, 0, 0.2])),
         (topics.CHASSIS_ODOMETRY, messages.odometry(stamp, frames.ODOM, frames.BASE_LINK, pose, [0.5, 0, 0], [0, 0, -0.1])),
+        (topics.CHASSIS_BATTERY, messages.battery_state(stamp, frames.BASE_LINK, 25.6, percentage=0.9, temperature=28.0)),
+        (topics.CHASSIS_DIAGNOSTICS, messages.diagnostic_array(stamp, [diag(
+            name="scout_mini: base", level=messages.DiagnosticLevel.OK, message="can mode",
+            values={"control_mode": "can", "error_code": "0x0000"})])),
+        (topics.CMD_VEL, messages.twist_stamped(stamp, frames.BASE_LINK, [0.5, 0, 0], [0, 0, 0.3])),
         (topics.CAMERA_POSE, messages.pose_stamped(stamp, frames.MAP, pose)),
         (topics.CAMERA_POSE_STATUS, messages.diagnostic_array(stamp, [diag(
             name="camera pose", level=messages.DiagnosticLevel.WARN, message="imu_propagated",

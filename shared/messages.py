@@ -51,6 +51,8 @@ Odometry = _T["nav_msgs/msg/Odometry"]
 DiagnosticArray = _T["diagnostic_msgs/msg/DiagnosticArray"]
 DiagnosticStatusMsg = _T["diagnostic_msgs/msg/DiagnosticStatus"]
 KeyValue = _T["diagnostic_msgs/msg/KeyValue"]
+TwistStamped = _T["geometry_msgs/msg/TwistStamped"]
+BatteryState = _T["sensor_msgs/msg/BatteryState"]
 
 
 # serialisation ------------------------------------------------------------------------
@@ -231,6 +233,43 @@ def tf_message(transforms: Sequence[Any]) -> Any:
         if getattr(item, "__msgtype__", None) != TransformStamped.__msgtype__:
             raise TypeError(f"transforms[{i}] must be a geometry_msgs/msg/TransformStamped, got {type(item).__name__}")
     return TFMessage(transforms=transforms)
+
+
+def twist_stamped(stamp_ns: int, frame_id: str, linear_velocity: Any, angular_velocity: Any) -> Any:
+    """geometry_msgs/TwistStamped: velocities in `frame_id`, m/s and rad/s."""
+    return TwistStamped(header=header(stamp_ns, frame_id),
+                        twist=Twist(linear=_vector3_msg(linear_velocity, "linear_velocity"),
+                                    angular=_vector3_msg(angular_velocity, "angular_velocity")))
+
+
+def _unknown_or_number(value: Any, what: str) -> float:
+    """A measured value, or NaN for one the device does not report (ROS's BatteryState rule)."""
+    if value is None:
+        return float("nan")
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"{what} must be finite or None (unknown), got {value!r}")
+    return number
+
+
+def battery_state(stamp_ns: int, frame_id: str, voltage: float, percentage: float | None = None,
+                  current: float | None = None, temperature: float | None = None,
+                  technology: int = BatteryState.POWER_SUPPLY_TECHNOLOGY_LION, location: str = "") -> Any:
+    """sensor_msgs/BatteryState of a present battery: volts, charge as a fraction 0..1, amperes, degrees
+    Celsius; None (unknown) becomes NaN, as ROS asks. Charge and capacity are not reported (NaN)."""
+    if percentage is not None and not 0.0 <= percentage <= 1.0:
+        raise ValueError(f"battery percentage is a fraction in [0, 1], got {percentage!r}")
+    nan = float("nan")
+    return BatteryState(
+        header=header(stamp_ns, frame_id), voltage=_unknown_or_number(voltage, "battery voltage"),
+        temperature=_unknown_or_number(temperature, "battery temperature"),
+        current=_unknown_or_number(current, "battery current"), charge=nan, capacity=nan, design_capacity=nan,
+        percentage=_unknown_or_number(percentage, "battery percentage"),
+        power_supply_status=BatteryState.POWER_SUPPLY_STATUS_UNKNOWN,
+        power_supply_health=BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN, power_supply_technology=int(technology),
+        present=True, cell_voltage=np.zeros(0, dtype=np.float32), cell_temperature=np.zeros(0, dtype=np.float32),
+        location=location, serial_number="",
+    )
 
 
 class DiagnosticLevel(IntEnum):

@@ -41,6 +41,9 @@ class Topic:
     """'reliable' (every message must arrive) or 'droppable' (may be dropped under congestion)."""
     description: str
     """What the stream holds: frames, units, stamping."""
+    zenoh_name: str = ""
+    """The name its Zenoh key is made of when that is not `name` ('' = `name`): for a topic whose own key
+    belongs to someone else (/cmd_vel: the operator's inbound commands), so the stream never publishes there."""
 
     def __post_init__(self) -> None:
         if not _TOPIC_NAME.match(self.name):
@@ -49,10 +52,17 @@ class Topic:
             raise ValueError(f"message type must look like 'package/msg/Type', got {self.msgtype!r}")
         if self.delivery not in (RELIABLE, DROPPABLE):
             raise ValueError(f"delivery must be 'reliable' or 'droppable', got {self.delivery!r}")
+        if self.zenoh_name and not _TOPIC_NAME.match(self.zenoh_name):
+            raise ValueError(f"zenoh_name must look like '/a/b_c', got {self.zenoh_name!r}")
 
     @property
     def droppable(self) -> bool:
         return self.delivery == DROPPABLE
+
+    @property
+    def stream_name(self) -> str:
+        """The name the live stream carries it under (its Zenoh key is `zenoh_key(robot, topic)`)."""
+        return self.zenoh_name or self.name
 
 
 COLOR_IMAGE = Topic(
@@ -95,11 +105,27 @@ TF_STATIC = Topic(
     "odom -> camera_init and imu_link -> body, identities that put FAST-LIO2's frames in the tree.",
 )
 CHASSIS_ODOMETRY = Topic(
-    "/chassis/odometry", "nav_msgs/msg/Odometry", RELIABLE,
-    "SCOUT MINI wheel odometry: frame odom, child base_link, twist in base_link.",
+    "/chassis/odom", "nav_msgs/msg/Odometry", RELIABLE,
+    "SCOUT MINI wheel odometry (0x311) integrated with the skid-steer model: frame odom, child base_link, "
+    "starting at the origin; twist in base_link from the base's measured velocities (0x221); stamped at CAN receive.",
 )
-# /chassis/state (SCOUT MINI status: battery, faults, control mode) joins this table with the
-# chassis issue, which also decides its message type.
+CHASSIS_BATTERY = Topic(
+    "/chassis/battery", "sensor_msgs/msg/BatteryState", RELIABLE,
+    "SCOUT MINI battery: voltage (BMS 0x361, else 0x211), state of charge, current and temperature when the BMS "
+    "reports them (NaN otherwise); once a second and whenever the base's state changes.",
+)
+CHASSIS_DIAGNOSTICS = Topic(
+    "/chassis/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", RELIABLE,
+    "SCOUT MINI state: CAN link, vehicle state, control mode, error bits by name, battery voltage and the last "
+    "command's source; ERROR for a link down, a fault or an e-stop, WARN outside CAN mode or on a warning bit.",
+)
+CMD_VEL = Topic(
+    "/cmd_vel", "geometry_msgs/msg/TwistStamped", RELIABLE,
+    "Velocity commands as applied: every 0x111 sent to the base, clamped to its limits and in its 0.001 steps; "
+    "frame base_link, stamped when sent. Streamed as /chassis/cmd_vel_applied: rag3dsg/<robot>/cmd_vel is the "
+    "operator's inbound key (shared/teleop.py).",
+    zenoh_name="/chassis/cmd_vel_applied",
+)
 AGENT_HEALTH = Topic(
     "/agent/health", "diagnostic_msgs/msg/DiagnosticArray", RELIABLE,
     "Edge agent health: per-stream rates, drops, queue depths, disk space, clock offsets.",
@@ -113,9 +139,10 @@ SIM_INSTANCE = Topic(
 
 ALL_TOPICS: tuple[Topic, ...] = (
     COLOR_IMAGE, DEPTH_IMAGE, CAMERA_INFO, IMU, LIO_ODOMETRY, CAMERA_POSE, CAMERA_POSE_STATUS, TF, TF_STATIC,
-    CHASSIS_ODOMETRY, AGENT_HEALTH, SIM_INSTANCE,
+    CHASSIS_ODOMETRY, CHASSIS_BATTERY, CHASSIS_DIAGNOSTICS, CMD_VEL, AGENT_HEALTH, SIM_INSTANCE,
 )
 _BY_NAME = {topic.name: topic for topic in ALL_TOPICS}
+_BY_STREAM_NAME = {topic.stream_name: topic for topic in ALL_TOPICS}
 
 
 def topic_by_name(name: str) -> Topic:
@@ -143,8 +170,9 @@ def validate_robot_name(robot: str) -> str:
 
 
 def zenoh_key(robot: str, topic: Topic | str) -> str:
-    """The Zenoh key of `topic` on `robot`: 'rag3dsg/<robot>/<topic without leading slash>'."""
-    name = topic.name if isinstance(topic, Topic) else topic
+    """The Zenoh key of `topic` on `robot`: 'rag3dsg/<robot>/<topic without leading slash>' (a Topic's
+    `stream_name`; a name given as text is taken as it is)."""
+    name = topic.stream_name if isinstance(topic, Topic) else topic
     if not isinstance(name, str) or not _TOPIC_NAME.match(name):
         raise ValueError(f"topic name must look like '/a/b_c' (ROS 2 rules), got {name!r}")
     return f"{ZENOH_PREFIX}/{validate_robot_name(robot)}{name}"
@@ -158,7 +186,9 @@ def robot_key_expr(robot: str = "*") -> str:
 
 
 def parse_zenoh_key(key: str) -> tuple[str, str]:
-    """Inverse of zenoh_key: 'rag3dsg/<robot>/<topic>' -> (robot, '/<topic>')."""
+    """Inverse of zenoh_key: 'rag3dsg/<robot>/<topic>' -> (robot, '/<topic>'). A key that is a topic's
+    own name while the stream carries it under another (rag3dsg/<robot>/cmd_vel, the operator's) is no
+    stream key: ValueError."""
     prefix, sep, rest = key.partition("/")
     robot, sep2, topic_path = rest.partition("/")
     if prefix != ZENOH_PREFIX or not sep or not sep2 or not topic_path:
@@ -167,4 +197,7 @@ def parse_zenoh_key(key: str) -> tuple[str, str]:
     name = "/" + topic_path
     if not _TOPIC_NAME.match(name):
         raise ValueError(f"key {key!r} does not end in a valid topic name (got {name!r})")
-    return robot, name
+    if name in _BY_NAME and _BY_NAME[name].zenoh_name:
+        raise ValueError(f"{key!r} is not part of the robot's stream ({name} is streamed as {_BY_NAME[name].zenoh_name})")
+    topic = _BY_STREAM_NAME.get(name)
+    return robot, topic.name if topic is not None else name

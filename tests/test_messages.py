@@ -53,6 +53,14 @@ def example_messages() -> dict[str, object]:
         topics.TF.name: m.tf_message(tfs),
         topics.TF_STATIC.name: m.tf_message(tfs[:1]),
         topics.CHASSIS_ODOMETRY.name: m.odometry(-5, "odom", "base_link", POSE),
+        # float32 fields: values float32 holds exactly; unknown charge and capacity are NaN (ROS's rule)
+        topics.CHASSIS_BATTERY.name: m.battery_state(STAMP, "base_link", 25.5, percentage=0.875, current=-3.25,
+                                                     temperature=31.5, location="scout_mini"),
+        topics.CHASSIS_DIAGNOSTICS.name: m.diagnostic_array(STAMP, [
+            m.Diagnostic("scout_mini: base", m.DiagnosticLevel.ERROR, "battery under-voltage failure", "socketcan:can0",
+                         {"control_mode": "can", "error_code": "0x0001"}),
+        ]),
+        topics.CMD_VEL.name: m.twist_stamped(STAMP, "base_link", [0.5, 0.0, 0.0], [0.0, 0.0, -0.25]),
         topics.SIM_INSTANCE.name: m.depth_image_16uc1(STAMP, "camera_color_optical_frame", depth_2x3()),
         topics.AGENT_HEALTH.name: m.diagnostic_array(STAMP, [
             m.Diagnostic("edge_agent: /imu/data", m.DiagnosticLevel.WARN, "rate low", "/dev/ttyUSB0",
@@ -75,7 +83,9 @@ def plain(value):
     if isinstance(value, (list, tuple)):
         return [plain(item) for item in value]
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
+    if isinstance(value, float) and value != value:
+        return "NaN"  # an unknown value (BatteryState): equal to itself here, unlike NaN
     return value
 
 

@@ -29,7 +29,10 @@ def test_design_table():
         "/sim/instance": ("sensor_msgs/msg/Image", "droppable"),
         "/tf": ("tf2_msgs/msg/TFMessage", "reliable"),
         "/tf_static": ("tf2_msgs/msg/TFMessage", "reliable"),
-        "/chassis/odometry": ("nav_msgs/msg/Odometry", "reliable"),
+        "/chassis/odom": ("nav_msgs/msg/Odometry", "reliable"),
+        "/chassis/battery": ("sensor_msgs/msg/BatteryState", "reliable"),
+        "/chassis/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
+        "/cmd_vel": ("geometry_msgs/msg/TwistStamped", "reliable"),
         "/agent/health": ("diagnostic_msgs/msg/DiagnosticArray", "reliable"),
     }
     assert {t.name: (t.msgtype, t.delivery) for t in ALL_TOPICS} == expected
@@ -70,6 +73,19 @@ def test_bad_robot_names(bad):
         validate_robot_name(bad)
     with pytest.raises(ValueError, match="robot name"):
         zenoh_key(bad, topics.IMU)
+
+
+def test_cmd_vel_streams_under_its_own_key_and_leaves_the_operators_key_alone():
+    # rag3dsg/<robot>/cmd_vel carries the operator's Twists (shared/teleop.py); the applied commands
+    # the agent records go out on another key and map back to /cmd_vel on the backend.
+    assert zenoh_key("r1", topics.CMD_VEL) == "rag3dsg/r1/chassis/cmd_vel_applied"
+    assert parse_zenoh_key("rag3dsg/r1/chassis/cmd_vel_applied") == ("r1", "/cmd_vel")
+    assert zenoh_key("r1", "/cmd_vel") == "rag3dsg/r1/cmd_vel"
+    with pytest.raises(ValueError, match="not part of the robot's stream"):
+        parse_zenoh_key("rag3dsg/r1/cmd_vel")
+    assert {zenoh_key("r1", t) for t in ALL_TOPICS}.isdisjoint({"rag3dsg/r1/cmd_vel"})
+    with pytest.raises(ValueError, match="zenoh_name"):
+        Topic("/a", "std_msgs/msg/String", "reliable", "", zenoh_name="b")
 
 
 @pytest.mark.parametrize("bad", ["other/r1/imu/data", "rag3dsg/r1", "rag3dsg/r1/", "rag3dsg//imu", "rag3dsg/r*/imu"])

@@ -136,6 +136,19 @@ def live_command(args: Sequence[str]) -> int:
     return 0
 
 
+def teleop_command(args: Sequence[str]) -> int:
+    from backend.teleop.client import run_teleop
+    from backend.teleop.config import TeleopClientConfig
+
+    config = parse_cli(TeleopClientConfig, list(args), prog="rag3dsg teleop",
+                       description="Drive a robot from this terminal (wasd or arrows, 1-5 and +/- speed, space stop, "
+                                   "e emergency stop, c clear, q quit) or a gamepad (--input gamepad, hold the deadman), "
+                                   "through the command gate of `edge-agent run --teleop.enabled`.")
+    result = run_teleop(config)
+    print(f"rag3dsg teleop: released {config.robot} ({result.twists_sent} Twists sent, {result.estops} e-stops)")
+    return 0
+
+
 def eval_command(args: Sequence[str]) -> int:
     """`rag3dsg eval RUN --gt FILE [--out FILE.json] [--score.FIELD VALUE ...]`: print and save the scores."""
     from backend.eval.scoring import EvalConfig, run_eval
@@ -202,6 +215,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "map": (map_command, "fuse a capture's posed RGB-D frames into 3D objects, with a Rerun recording"),
     "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
+    "teleop": (teleop_command, "drive a robot from the keyboard or a gamepad through its command gate (one operator at a time)"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
     "eval": (eval_command, "score a build run's scene graph against ground truth (world.json or a hand-checked YAML file)"),
     "view": (view_command, "open a capture or a run's recording in the Rerun viewer (--save FILE.rrd writes it instead)"),

@@ -3,10 +3,11 @@
 The agent streams the chassis topics under `rag3dsg/<robot>/chassis/...` when it runs with
 `--stream.enabled` (shared/stream.py); this subscribes to that prefix and keeps the latest
 wheel odometry (nav_msgs/Odometry: speed), battery (sensor_msgs/BatteryState) and base
-diagnostics (diagnostic_msgs/DiagnosticArray: the worst status). A topic's type comes from the
-topic table (shared/topics.py), or, for the chassis names the table does not list (yet), from
-`FALLBACK_TYPES`; anything else under the prefix is ignored. It is for display only: stream
-tags are not checked here. Without any of it the line says "no base data yet".
+diagnostics (diagnostic_msgs/DiagnosticArray: the worst status), by their types in the topic
+table (shared/topics.py: /chassis/odom, /chassis/battery, /chassis/diagnostics); anything else
+under the prefix (the applied commands) is ignored. It is for display only: stream tags are not
+checked here. Without any of it (an agent without the base, or not streaming) the line says
+"no base data yet".
 """
 
 from __future__ import annotations
@@ -23,9 +24,6 @@ from shared.topics import ZENOH_PREFIX, parse_zenoh_key, topic_by_name, validate
 log = logging.getLogger(__name__)
 
 ODOMETRY, BATTERY, DIAGNOSTICS = "nav_msgs/msg/Odometry", "sensor_msgs/msg/BatteryState", "diagnostic_msgs/msg/DiagnosticArray"
-FALLBACK_TYPES = {"/chassis/odom": ODOMETRY, "/chassis/odometry": ODOMETRY, "/chassis/battery": BATTERY,
-                  "/chassis/diagnostics": DIAGNOSTICS}
-"""Types of the chassis topics by name, where shared/topics.py has no entry for them."""
 STALE_AFTER_S = 2.0
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
@@ -36,10 +34,12 @@ def chassis_key_expr(robot: str) -> str:
 
 
 def chassis_msgtype(topic: str) -> Optional[str]:
+    """The type of `topic` when it is one this status shows, else None."""
     try:
-        return topic_by_name(topic).msgtype
+        msgtype = topic_by_name(topic).msgtype
     except KeyError:
-        return FALLBACK_TYPES.get(topic)
+        return None
+    return msgtype if msgtype in (ODOMETRY, BATTERY, DIAGNOSTICS) else None
 
 
 class RobotStatus:

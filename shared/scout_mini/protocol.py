@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import lru_cache
@@ -276,14 +277,9 @@ def decode(arbitration_id: int, data: bytes) -> Frame | None:
 
 def _wire_speed(name: str, speed: float, limit: float) -> float:
     """`speed` clamped to +-limit and rounded to the frame's 0.001 step, never past the limit."""
-    if isinstance(speed, bool):
+    if isinstance(speed, bool) or not isinstance(speed, numbers.Real) or not math.isfinite(speed):
         raise ValueError(f"{name} speed must be a finite number, got {speed!r}")
-    try:
-        value = float(speed)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} speed must be a finite number, got {speed!r}") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{name} speed must be a finite number, got {speed!r}")
+    value = float(speed)
     most = math.floor(limit * 1000 + 1e-9)
     return max(-most, min(most, round(value * 1000))) / 1000
 

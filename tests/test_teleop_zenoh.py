@@ -229,3 +229,48 @@ def test_standard_input_that_is_not_a_terminal_is_refused(tmp_path):
     finally:
         os.close(read_end)
         os.close(write_end)
+
+
+def run_cli_on_pty(args: list[str], terminal: Terminal):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-m", "backend.cli", "teleop", *args], stdin=terminal.slave,
+                            stdout=terminal.slave, stderr=terminal.slave, start_new_session=True)
+
+
+@pytest.mark.skipif(__import__("importlib").util.find_spec("evdev") is not None, reason="evdev is installed here")
+def test_the_gamepad_without_evdev_is_one_line_before_anything_is_claimed():
+    terminal = Terminal()
+    try:
+        child = run_cli_on_pty(["--input", "gamepad", "--zenoh.no-multicast-scouting"], terminal)
+        assert child.wait(30) == 2
+        assert wait_until(lambda: b"pip install evdev" in terminal.screen, 2.0)
+        assert b"rag3dsg teleop: error: --input gamepad needs the evdev package (Linux): pip install evdev" in terminal.screen
+    finally:
+        terminal.close()
+
+
+def test_rag3dsg_teleop_in_its_own_process_drives_and_quits_cleanly(robot):
+    teleop, base, session, port = robot
+    spy = TwistSpy(session)
+    terminal = Terminal()
+    before = termios.tcgetattr(terminal.slave)
+    child = run_cli_on_pty(["--robot", ROBOT, "--operator", "cli", "--zenoh.connect", f"tcp/127.0.0.1:{port}",
+                            "--zenoh.no-multicast-scouting", "--start-step", "5"], terminal)
+    try:
+        assert wait_until(lambda: teleop.gate.state().holder is not None, 30.0)
+        assert wait_until(lambda: termios.tcgetattr(terminal.slave)[3] & termios.ICANON == 0, 5.0)
+        terminal.type(b"\x1b[D")  # left arrow: turn left at the top step
+        assert wait_until(lambda: (0.0, 1.0) in spy.runs(), 3.0)
+        terminal.type(b"q")
+        assert child.wait(10) == 0
+        assert termios.tcgetattr(terminal.slave) == before  # the process put the terminal back
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(5)
+        terminal.close()
+    assert teleop.gate.state().holder is None
+    assert b"rag3dsg teleop: released scout" in terminal.screen
+    assert any(angular > 0 for _, angular in base.commands())

@@ -129,10 +129,20 @@ def run_teleop(config: TeleopClientConfig, fd_in: Optional[int] = None, out: Opt
                         "(run it in a terminal, not through a pipe)")
     speeds = SpeedSteps(config.max_linear_mps, config.max_angular_rps, config.speed_steps, config.start_step)
     keys = KeyDrive(speeds, config.hold_s, config.first_hold_s)
-    pad = GamepadDrive(speeds, config.gamepad.deadzone) if config.input == "gamepad" else None
+    pad = reader = None
+    if config.input == "gamepad":  # before claiming anything: no evdev or no gamepad is one line
+        from backend.teleop.gamepad import GamepadReader
+
+        pad = GamepadDrive(speeds, config.gamepad.deadzone)
+        reader = GamepadReader.open(config.gamepad, pad)
     session_id = new_session_id(config.operator)
-    session = open_session(config.zenoh)
-    link = status = streamer = reader = None
+    try:
+        session = open_session(config.zenoh)
+    except BaseException:
+        if reader is not None:
+            reader.close()
+        raise
+    link = status = streamer = None
     try:
         status = RobotStatus()
         subscriber = session.declare_subscriber(chassis_key_expr(config.robot), status.on_sample)
@@ -154,10 +164,8 @@ def run_teleop(config: TeleopClientConfig, fd_in: Optional[int] = None, out: Opt
 
         streamer = TwistStreamer(link, wanted, config.rate_hz).start()
         operator = Operator(config, link, status, speeds, keys, streamer)
-        if pad is not None:
-            from backend.teleop.gamepad import GamepadReader
-
-            reader = GamepadReader.open(config.gamepad, pad, operator.handle)
+        if reader is not None:
+            reader.start(operator.handle)
         out.write(f"driving {config.robot} as {session_id} (Twists on {cmd_vel_key(config.robot)})\n")
         run_keyboard(operator, fd_in, out)
         return TeleopResult(session_id, streamer.sent, operator.estops)

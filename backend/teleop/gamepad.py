@@ -108,13 +108,15 @@ def open_gamepad(config: GamepadConfig, codes: dict[str, int]):
 class GamepadReader:
     """Reads `device` in a thread, feeding `mapping`; button actions go to `on_action`."""
 
-    def __init__(self, device, mapping: GamepadMapping, on_action: Callable[[str], object]) -> None:
-        self.device, self.mapping, self.on_action = device, mapping, on_action
+    def __init__(self, device, mapping: GamepadMapping) -> None:
+        self.device, self.mapping = device, mapping
+        self.on_action: Callable[[str], object] = lambda action: None
         self.lost: Optional[str] = None
         self._thread = threading.Thread(target=self._run, name="teleop-gamepad", daemon=True)
 
     @classmethod
-    def open(cls, config: GamepadConfig, drive: GamepadDrive, on_action: Callable[[str], object]) -> GamepadReader:
+    def open(cls, config: GamepadConfig, drive: GamepadDrive) -> GamepadReader:
+        """Find and open the gamepad (not yet reading): a missing evdev or device is a UserError."""
         codes = resolve_codes(config)
         device = open_gamepad(config, codes)
         ranges = {}
@@ -122,9 +124,10 @@ class GamepadReader:
             info = device.absinfo(code)
             ranges[code] = (info.min, info.max)
         log.info("teleop: gamepad %s (%s)", device.path, device.name)
-        return cls(device, GamepadMapping(drive, codes, ranges), on_action).start()
+        return cls(device, GamepadMapping(drive, codes, ranges))
 
-    def start(self) -> GamepadReader:
+    def start(self, on_action: Callable[[str], object]) -> GamepadReader:
+        self.on_action = on_action
         self._thread.start()
         return self
 

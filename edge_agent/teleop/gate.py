@@ -348,7 +348,7 @@ class GateRunner:
         try:
             self.gate.base.send_motion(0.0, 0.0)
         except Exception as error:
-            log.warning("teleop: the last zero to the base failed: %s", error)
+            log.info("teleop: the last zero to the base failed (a stopped driver sends its own): %s", error)
 
     def _run(self) -> None:
         period = 1.0 / self.gate.config.rate_hz

@@ -145,11 +145,11 @@ def run_teleop(config: TeleopClientConfig, fd_in: Optional[int] = None, out: Opt
     link = status = streamer = None
     try:
         status = RobotStatus()
-        subscriber = session.declare_subscriber(chassis_key_expr(config.robot), status.on_sample)
+        chassis = session.declare_subscriber(chassis_key_expr(config.robot), status.on_sample)  # noqa: F841 (held while driving)
         link = OperatorLink(session, config.robot, session_id, config.query_timeout_s)
         reply = link.claim(config.connect_timeout_s)
         if reply is None:
-            raise UserError(f"no command gate answers on {teleop_key(config.robot)} after {config.connect_timeout_s:.0f} s: "
+            raise UserError(f"no command gate answers on {teleop_key(config.robot)} after {config.connect_timeout_s:g} s: "
                             f"is `edge-agent run --robot {config.robot} --teleop.enabled` running, and reachable with "
                             "these --zenoh.* settings (mode, connect, listen)?")
         if not reply.ok:

@@ -111,6 +111,8 @@ def run_keyboard(handler: KeyHandler, fd: int, out: TextIO, redraw_s: float = 0.
                     out.write("\r\x1b[K" + handler.line(max(terminal_width(fd) - 1, 20)))
                     out.flush()
                     last_draw = clock()
+        except KeyboardInterrupt:  # Ctrl-C (cbreak keeps signals): quit like q
+            return
         finally:
             out.write("\r\n")
             out.flush()

@@ -17,6 +17,7 @@ import tyro
 from edge_agent.sensors.ch110_serial import Ch110Config
 from edge_agent.sensors.lio import LioConfig
 from edge_agent.sensors.realsense import RealSenseConfig
+from edge_agent.sensors.scout_mini import ScoutBaseConfig
 from shared.capture.recorder import RecorderConfig
 from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
@@ -108,6 +109,8 @@ class AgentConfig:
     """The CH110 IMU."""
     lio: LioConfig = field(default_factory=LioConfig)
     """Where FAST-LIO2's odometry arrives on Zenoh."""
+    base: ScoutBaseConfig = field(default_factory=ScoutBaseConfig)
+    """The SCOUT MINI chassis on CAN (off unless base.enabled)."""
     imu_clock: ClockAlignConfig = field(default_factory=lambda: ClockAlignConfig(latency_floor_s=0.001))
     """Aligning the CH110's millisecond counter to the host clock (USB-serial latency floor about 1 ms)."""
     lio_clock: ClockAlignConfig = field(default_factory=lambda: ClockAlignConfig(latency_floor_s=0.02))

@@ -3,7 +3,8 @@
     sources (D435 | CH110 | FAST-LIO2 over Zenoh | simulated)      reader threads, never blocked
       -> queues: colour, depth (bounded, oldest dropped and counted); IMU, odometry (never dropped)
       -> clocks: device stamps onto the host clock (CH110 counter, LiDAR clock)
-      -> record every sample as it arrives: /imu/data, /lio/odometry + /tf, colour JPEG + camera_info, depth 16UC1
+      -> record every sample as it arrives: /imu/data, /lio/odometry + /tf, colour JPEG + camera_info, depth 16UC1,
+         and the messages a source built itself (the SCOUT MINI's /chassis/* and /cmd_vel)
       -> pairing: colour with depth within 50 ms (reported in health)
       -> poses: each colour stamp gets the camera pose interpolated between the bracketing
          odometry states (IMU-propagated across gaps), or is flagged unposed
@@ -37,7 +38,8 @@ import cv2
 from edge_agent.config import AgentConfig
 from edge_agent.health import HealthMonitor, StreamCounters
 from edge_agent.queues import SampleQueue
-from edge_agent.sensors.base import ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource
+from edge_agent.sensors.base import (ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource,
+                                     TopicMessage)
 from shared.capture.disk_watch import ImagePause
 from shared.capture.recorder import McapRecorder
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamStats
@@ -106,6 +108,8 @@ class EdgePipeline:
             "imu": SampleQueue("imu"),
             "odometry": SampleQueue("odometry"),
         }
+        if config.base.enabled:  # the SCOUT MINI's messages, never dropped
+            self.queues["chassis"] = SampleQueue("chassis")
         self.counters = {name: StreamCounters() for name in self.queues}
         self.imu_clock = ClockAligner(config.imu_clock, name="imu")
         self.lio_clock = ClockAligner(config.lio_clock, name="lio")
@@ -131,6 +135,8 @@ class EdgePipeline:
             self.queues["imu"].put(sample)
         elif isinstance(sample, OdometrySample):
             self.queues["odometry"].put(sample)
+        elif isinstance(sample, TopicMessage):
+            self.queues["chassis"].put(sample)
         self._wake.set()
 
     def _now_ns(self) -> int:
@@ -212,6 +218,8 @@ class EdgePipeline:
         # before the odometry that arrived ahead of it, however far the worker lags.
         handlers = {"odometry": self._handle_odometry, "imu": self._handle_imu,
                     "color": self._handle_color, "depth": self._handle_depth}
+        if "chassis" in self.queues:
+            handlers["chassis"] = self._handle_chassis
         waiting = [(sample.host_receive_ns, order, name, sample)
                    for order, name in enumerate(handlers) for sample in self.queues[name].drain()]
         waiting.sort(key=lambda item: (item[0], item[1]))
@@ -261,6 +269,10 @@ class EdgePipeline:
         tf = messages.tf_message([messages.transform_stamped(stamp, parent, child, pose)
                                   for parent, child, pose in frames.moving_transforms(self.T_map_odom, T_odom_base)])
         self._write(None, topics.TF, tf, sample.host_receive_ns, stamp)
+
+    def _handle_chassis(self, sample: TopicMessage) -> None:
+        self._received("chassis", sample)
+        self._write("chassis", sample.topic, sample.message, sample.host_receive_ns, sample.stamp_ns)
 
     def _camera_stamp(self, frame: ColorFrame | DepthFrame) -> int:
         if frame.stamp_ns is not None:
@@ -347,9 +359,16 @@ class EdgePipeline:
                                "backfill_messages": str(stream.backfill.messages),
                                **{f"dropped {name}": str(count) for name, count in sorted(stream.dropped.items())}}
             levels["stream"] = DiagnosticLevel.OK if stream.connected else DiagnosticLevel.WARN
+        reported = []
+        for source in self.sources:  # e.g. the base: battery, errors, command source
+            report = source.health_report()
+            if report is not None:
+                extra[source.name], levels[source.name] = report
+                reported.append(f" | {source.name}: {report[0].get('message', '')}")
         depths = {name: len(q) for name, q in self.queues.items()}
         snapshot = self.health.report(now, self.counters, depths, extra, levels)
         self.recorder.write(topics.AGENT_HEALTH, messages.encode(messages.diagnostic_array(now, snapshot.diagnostics)), now, now)
         if self.config.health.console:
             poses = self.pose_counts
-            log.info("%s | poses %d ok, %d imu, %d unposed", snapshot.line, poses["interpolated"], poses["imu_propagated"], poses["unposed"])
+            log.info("%s | poses %d ok, %d imu, %d unposed%s", snapshot.line, poses["interpolated"], poses["imu_propagated"],
+                     poses["unposed"], "".join(reported))

@@ -59,8 +59,12 @@ def live_sources(config: AgentConfig) -> list[SensorSource]:
         from edge_agent.sensors.lio import ZenohLioOdometry
 
         sources.append(ZenohLioOdometry(config.lio))
+    if config.base.enabled:
+        from edge_agent.sensors.scout_mini import ScoutMini
+
+        sources.append(ScoutMini(config.base))
     if not sources:
-        raise ConfigError("no sources configured: set camera, imu or odometry, or --sim SCENE")
+        raise ConfigError("no sources configured: set camera, imu, odometry or base.enabled, or --sim SCENE")
     return sources
 
 

@@ -115,6 +115,37 @@ lio:
     multicast_scouting: true
     # Further Zenoh settings: key path -> JSON5 value text, applied last.
     extra_json5: {}
+# The SCOUT MINI chassis on CAN (off unless base.enabled).
+base:
+  # Drive and record the base: /chassis/odom, /chassis/battery, /chassis/diagnostics and /cmd_vel.
+  enabled: false
+  # python-can interface: socketcan on the Jetson (gs_usb adapter, deploy/jetson/scout_mini.md); virtual in tests and the simulation.
+  interface: socketcan
+  # CAN channel: the SocketCAN interface name, or the virtual bus's name.
+  channel: can0
+  # Bit rate for interfaces that set it when opened; SocketCAN takes it from `ip link` (deploy/jetson/scout_mini.md).
+  bitrate: 500000
+  # Effective track width of the skid-steer odometry, metres (calibrate it: deploy/jetson/scout_mini.md).
+  track_width_m: 0.416503
+  # A wheel step longer than this between two 0x311 is a counter reset (base restart), not travel, metres.
+  odometry_max_step_m: 0.5
+  # Seconds between /chassis/battery and /chassis/diagnostics messages (also sent when the base's state changes).
+  status_period_s: 1.0
+  # With no frame from the base for this long the link is reported down, seconds (the base sends every 20 ms).
+  link_timeout_s: 0.5
+  # While the base reports another control mode than CAN, ask for CAN mode (0x421) this often, seconds.
+  enable_retry_s: 1.0
+  # First wait before reopening a broken bus, seconds; it doubles on every failure up to reconnect_max_s.
+  reconnect_initial_s: 0.5
+  # Longest wait between attempts to reopen the bus, seconds.
+  reconnect_max_s: 5.0
+  # Longest a single receive blocks, seconds; bounds how fast stop() and the periodic messages happen.
+  receive_timeout_s: 0.05
+  # Longest a send waits for room in the transmit queue, seconds (a full queue means nobody acknowledges).
+  send_timeout_s: 0.05
+  # `edge-agent run` fails (one line, no capture) when the SocketCAN interface is missing or down at the start;
+  # False starts anyway and keeps trying in the background.
+  require_device_at_start: true
 # Aligning the CH110's millisecond counter to the host clock (USB-serial latency floor about 1 ms).
 imu_clock:
   # Smallest delay from capture to host arrival that no sample beats, seconds (transport, processing);

@@ -12,8 +12,9 @@ sample, all integer nanoseconds:
   its clock to the host's); otherwise it is None and `edge_agent.sync` estimates it from
   the other two.
 
-The SCOUT MINI chassis (odometry and state over CAN) will be one more source of this kind,
-producing `OdometrySample`s on /chassis/odometry.
+The SCOUT MINI chassis (edge_agent/sensors/scout_mini.py) builds its ROS messages itself
+(/chassis/odom, /chassis/battery, /chassis/diagnostics, /cmd_vel) and hands them over as
+`TopicMessage`s, which the pipeline records as they are.
 """
 
 from __future__ import annotations
@@ -94,7 +95,19 @@ class OdometrySample:
     child_frame_id: str = "body"
 
 
-Sample = Union[ColorFrame, DepthFrame, ImuSample, OdometrySample]
+@dataclass
+class TopicMessage:
+    """A message a source has built itself, recorded as it is on `topic` (the chassis' topics)."""
+
+    host_receive_ns: int
+    stamp_ns: int
+    """Its header stamp, on the host's wall clock."""
+    topic: Topic
+    message: Any
+    """A rosbags message of topic.msgtype (shared/messages.py builders)."""
+
+
+Sample = Union[ColorFrame, DepthFrame, ImuSample, OdometrySample, TopicMessage]
 SampleCallback = Callable[[Sample], None]
 
 
@@ -140,6 +153,12 @@ class SensorSource(ABC):
     def finished(self) -> bool:
         """True when a finite source (playback, simulation) has delivered everything."""
         return False
+
+    def health_report(self) -> Optional[tuple[dict[str, str], int]]:
+        """(values, DiagnosticLevel) for /agent/health under the source's name, from a source with more
+        to say than its stream's rate (the base: link, battery, errors, command source); None otherwise.
+        values["message"] is the one-line summary."""
+        return None
 
     def frame_companions(self, frame: ColorFrame, stamp_ns: int) -> list[tuple[Topic, Any]]:
         """Messages this source records beside a colour frame it produced, stamped `stamp_ns` (the

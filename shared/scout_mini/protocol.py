@@ -200,6 +200,7 @@ class ControlModeConfig:
     """0x421, host -> base: `ControlMode.CAN` asks for CAN command mode."""
 
     mode: int
+    """The ControlMode asked for."""
 
 
 Frame = Union[MotionCommand, LightCommand, SystemState, MotionState, LightState, ActuatorHighSpeed,

@@ -339,6 +339,29 @@ def test_battery_and_diagnostics_decode(channel):
             driver.stop()
 
 
+def test_run_with_the_base_but_no_can_interface_is_one_line_and_no_capture(tmp_path, capsys):
+    missing = f"nocan{uuid.uuid4().hex[:6]}"
+    assert edge_agent(["run", "--camera", "none", "--imu", "none", "--odometry", "none", "--base.enabled",
+                       "--base.channel", missing, "--out", str(tmp_path), "--recorder.capture-name", "cap"]) == 2
+    err = capsys.readouterr().err
+    assert f"CAN interface {missing} does not exist" in err and "scout_mini.md" in err
+    assert not (tmp_path / "cap").exists()
+
+
+def test_without_the_interface_at_start_the_driver_keeps_trying(caplog):
+    driver = ScoutMini(ScoutBaseConfig(enabled=True, channel=f"nocan{uuid.uuid4().hex[:6]}", require_device_at_start=False,
+                                       reconnect_initial_s=0.05, reconnect_max_s=0.1))
+    driver.require_present()  # no error: it waits for the interface
+    driver.start(lambda sample: None)
+    try:
+        wait_until(lambda: driver.open_failures >= 3, what="reopen attempts")
+        assert not driver.status().link_up
+        with pytest.raises(BaseLinkDown):
+            driver.send_motion(0.1, 0.0)
+    finally:
+        driver.stop()
+
+
 # the recording ------------------------------------------------------------------------------------
 def read_capture(capture_dir: Path) -> dict[str, list]:
     out: dict[str, list] = {}

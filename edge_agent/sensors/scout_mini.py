@@ -146,6 +146,8 @@ class ScoutMini(SensorSource):
         """Times the link went down (bus errors and silences)."""
         self.bad_frames = 0
         """Frames of a protocol id that did not decode (wrong length)."""
+        self.callback_errors = 0
+        """Messages the consumer's callback raised on (not recorded)."""
 
     # SensorSource ------------------------------------------------------------------------------
     def require_present(self) -> None:
@@ -393,6 +395,8 @@ class ScoutMini(SensorSource):
         except Exception as error:  # a consumer bug must not stop the base's reader
             self.stats.errors += 1
             self.stats.last_error = f"callback failed: {type(error).__name__}: {error}"
-            log.exception("SCOUT MINI: the callback raised")
+            self.callback_errors += 1
+            if self.callback_errors == 1 or self.callback_errors % 1000 == 0:
+                log.exception("SCOUT MINI: the callback raised (%d time(s) so far)", self.callback_errors)
             return
         self.stats.samples += 1

@@ -96,6 +96,7 @@ def _room(up: np.ndarray) -> np.ndarray:
     return rotation_onto_z(up).inv().apply(np.concatenate([floor, wall_x, wall_y]))
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_the_largest_level_plane_refines_the_trajectory_estimate():
     points = _room(TRUE_UP)
     tilted = Rotation.from_rotvec(np.radians(5.0) * np.cross(TRUE_UP, [0, 0, 1.0]) / np.linalg.norm(np.cross(TRUE_UP, [0, 0, 1.0])))

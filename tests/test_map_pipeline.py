@@ -116,6 +116,7 @@ def endpoint_answer(request):
     return Scripted("a chair")
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_build_through_an_openai_compatible_endpoint_and_a_rerun_from_cache(sim_capture, tmp_path, monkeypatch):
     """`rag3dsg build` with every role on the endpoint (a local fake server): graph.json is written,
     usage is counted in metrics.json, and a second build answers every call from the cache."""

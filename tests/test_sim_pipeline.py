@@ -53,6 +53,7 @@ def test_device_clocks_differ_from_true_time_but_stay_ordered(office_run):
     assert (imu_times[:, 2] >= imu_times[:, 0]).all()  # received after it happened
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_the_same_seed_gives_identical_files_and_another_seed_does_not(tmp_path):
     a, b, c = (short_config(tmp_path, n, seed=s) for n, s in (("a", 11), ("b", 11), ("c", 12)))
     for config in (a, b, c):

@@ -139,11 +139,13 @@ def test_a_forged_end_is_rejected_with_the_stream_key(tmp_path):
     assert stats.unauthenticated == 1 and stats.end_message_count == len(files)
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_without_a_key_a_forged_end_behind_the_stream_is_ignored(tmp_path):
     delivered, stats, files = run_attacked_capture(tmp_path, keyed=False, middle=forged_end_behind_the_stream)
     assert delivered == files and stats.complete and stats.rejected_ends == 1
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_without_a_key_a_forged_end_that_fits_is_caught_by_the_messages_after_it(tmp_path):
     """It used to end the stream there and say complete: true, lost: []."""
     delivered, stats, files = run_attacked_capture(tmp_path, keyed=False, middle=forged_end_at_the_current_count)
@@ -161,6 +163,7 @@ def test_messages_injected_ahead_of_the_robot_are_rejected_with_the_stream_key(t
     assert delivered == files and stats.complete and stats.unauthenticated == 13 and stats.conflicts == 0
 
 
+@pytest.mark.slow  # 4-8 s: the fast lane keeps within its 4-minute budget; .ci/run runs the slow lane
 def test_without_a_key_injected_messages_make_the_run_incomplete(tmp_path):
     """It used to keep the fakes, drop the robot's as duplicates and say complete."""
     delivered, stats, files = run_attacked_capture(tmp_path, keyed=False, middle=injected_ahead)

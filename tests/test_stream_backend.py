@@ -425,3 +425,18 @@ def test_a_restarted_agents_new_capture_is_never_mixed_into_the_followed_one(sim
         agent.close()
     assert got == agent.messages and stats.lost == [] and stats.end_message_count == n
     assert stats.capture_id == 0 and stats.other_capture == n // 4 + 1
+
+
+def test_an_operators_teleop_command_on_the_robots_keys_is_not_a_bad_sample():
+    """`rag3dsg live` follows rag3dsg/<robot>/**, which also holds the operator's Twists on
+    rag3dsg/<robot>/cmd_vel (shared/teleop.py): those are skipped quietly, while a sample on a
+    key that is no topic still counts as bad."""
+    from types import SimpleNamespace
+
+    from shared.teleop import cmd_vel_key
+
+    source = ZenohLiveSource(live_config(ZenohConfig()))
+    twist = SimpleNamespace(key_expr=cmd_vel_key(ROBOT), attachment=None, payload=None)
+    assert source._read(twist) is None and source.snapshot().bad_samples == 0
+    stray = SimpleNamespace(key_expr=f"rag3dsg/{ROBOT}/not/a/topic/@x", attachment=None, payload=None)
+    assert source._read(stray) is None and source.snapshot().bad_samples == 1

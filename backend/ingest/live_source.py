@@ -37,6 +37,7 @@ from backend.ingest.live_config import LiveSourceConfig, LiveSourceStats, LostRa
 from backend.ingest.sources import MessageSource, RawMessage
 from shared.stream import (BackfillRequest, CaptureEnd, StreamAttachment, UnauthenticatedError, backfill_key,
                            end_of_capture_key, liveliness_key, load_stream_key)
+from shared.teleop import cmd_vel_key
 from shared.topics import parse_zenoh_key, robot_key_expr
 from shared.zenoh_session import open_session
 
@@ -188,6 +189,8 @@ class ZenohLiveSource(MessageSource):
             self._accept(message, live=True)
 
     def _read(self, sample) -> RawMessage | None:
+        if str(sample.key_expr) == cmd_vel_key(self.config.robot):
+            return None  # an operator's teleop command to the robot (shared/teleop.py), not the robot's stream
         try:
             robot, topic = parse_zenoh_key(str(sample.key_expr))
             if sample.attachment is None:

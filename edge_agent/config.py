@@ -18,6 +18,7 @@ from edge_agent.sensors.ch110_serial import Ch110Config
 from edge_agent.sensors.lio import LioConfig
 from edge_agent.sensors.realsense import RealSenseConfig
 from edge_agent.sensors.scout_mini import ScoutBaseConfig
+from edge_agent.teleop.zenoh_commands import TeleopConfig
 from shared.capture.recorder import RecorderConfig
 from edge_agent.sinks.zenoh_publisher import StreamConfig
 from edge_agent.sync.clock import ClockAlignConfig
@@ -111,6 +112,8 @@ class AgentConfig:
     """Where FAST-LIO2's odometry arrives on Zenoh."""
     base: ScoutBaseConfig = field(default_factory=ScoutBaseConfig)
     """The SCOUT MINI chassis on CAN (off unless base.enabled)."""
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    """Driving the base from `rag3dsg teleop` through the safety gate (off unless teleop.enabled; needs base.enabled)."""
     imu_clock: ClockAlignConfig = field(default_factory=lambda: ClockAlignConfig(latency_floor_s=0.001))
     """Aligning the CH110's millisecond counter to the host clock (USB-serial latency floor about 1 ms)."""
     lio_clock: ClockAlignConfig = field(default_factory=lambda: ClockAlignConfig(latency_floor_s=0.02))

@@ -81,6 +81,42 @@ def _report_frames(pipeline: EdgePipeline, total: int, progress: Callable[[int, 
     return thread
 
 
+def _the_base(sources: list[SensorSource]) -> SensorSource:
+    """The source the teleop gate drives (the SCOUT MINI driver: it has `send_motion`)."""
+    bases = [source for source in sources if callable(getattr(source, "send_motion", None))]
+    if not bases:
+        raise ConfigError("--teleop.enabled needs a base: --base.enabled")
+    return bases[0]
+
+
+class _TeleopBeside:
+    """The teleop gate over the run's base, closed before the pipeline stops its sources: on `stop`
+    it closes (its runner's last zero reaches a live driver), then lets the pipeline stop."""
+
+    def __init__(self, config: AgentConfig, sources: list[SensorSource], stop: threading.Event) -> None:
+        from edge_agent.teleop.zenoh_commands import RobotTeleop
+
+        self.pipeline_stop = threading.Event()
+        self._closed = threading.Lock()
+        self._done = False
+        self.robot = RobotTeleop(config.teleop, config.robot, _the_base(sources))
+        self._relay = threading.Thread(target=self._stop_after, args=(stop,), name="teleop-stop", daemon=True)
+        self._relay.start()
+
+    def _stop_after(self, stop: threading.Event) -> None:
+        while not self.pipeline_stop.is_set():
+            if stop.wait(0.05):
+                self.close()
+                self.pipeline_stop.set()
+
+    def close(self) -> None:
+        with self._closed:
+            if not self._done:
+                self._done = True
+                self.robot.close()
+        self.pipeline_stop.set()  # the pipeline ended by itself: the relay ends too
+
+
 def run_agent(config: AgentConfig, stop: threading.Event | None = None,
               progress: Optional[Callable[[int, int], None]] = None) -> CaptureSummary:
     """Build the sources and run one capture. SIGINT/SIGTERM stop it cleanly (main thread only).
@@ -91,6 +127,8 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
         sources, T_map_odom = simulated_sources(config)
     else:
         sources, T_map_odom = live_sources(config), None
+    if config.teleop.enabled:
+        _the_base(sources)  # refused before a capture directory exists
     pipeline = EdgePipeline(config, sources, T_map_odom=T_map_odom, virtual_time=simulated and not config.sim.realtime)
     log.info("recording to %s", pipeline.recorder.capture_dir)
     if simulated:
@@ -112,9 +150,12 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
     reported = threading.Event()
     total = sum(len(getattr(source, "frames", ())) for source in sources) if simulated else 0
     reporter = _report_frames(pipeline, total, progress, reported) if progress is not None else None
+    teleop = _TeleopBeside(config, sources, stop) if config.teleop.enabled else None
     try:
-        return pipeline.run(stop)
+        return pipeline.run(stop if teleop is None else teleop.pipeline_stop)
     finally:
+        if teleop is not None:
+            teleop.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
         if reporter is not None:

@@ -8,7 +8,9 @@ import time
 import pytest
 
 from edge_agent.teleop.gate import CommandGate, GateConfig, GateRunner
+from edge_agent.sensors.scout_mini_messages import BaseStatus
 from shared.errors import ConfigError
+from shared.scout_mini import protocol as p
 from tests.doubles.recording_base import RecordingBase
 
 A, B = "alice@laptop/1", "bob@server/2"
@@ -222,3 +224,31 @@ def test_the_runner_sends_at_its_rate_with_no_operator_and_zero_right_after_the_
     finally:
         runner.close()
     assert base.commands()[-1] == (0.0, 0.0)
+
+
+class DriverStatusBase(RecordingBase):
+    """Test double: the recording base, reporting the SCOUT MINI driver's own status dataclass."""
+
+    def __init__(self, **status) -> None:
+        super().__init__()
+        self.driver_status = BaseStatus(**status)
+
+    def status(self) -> BaseStatus:
+        return self.driver_status
+
+
+def test_the_under_voltage_warning_still_drives_and_a_fault_or_another_control_mode_does_not():
+    clock = FakeClock()
+    drivable = dict(link_up=True, control_mode=int(p.ControlMode.CAN), vehicle_state=int(p.VehicleState.NORMAL))
+    base = DriverStatusBase(error_code=p.WARNING_MASK, **drivable)  # the buzzer sounds, the base still drives
+    gate = CommandGate(base, GateConfig(), clock=clock)
+    gate.tick()
+    assert gate.request("claim", A).ok
+    assert gate.command(A, 0.5, 0.0) is None and run_ticks(gate, clock, 1)[0][0] > 0
+    base.driver_status = BaseStatus(error_code=p.WARNING_MASK | 0x0004, **drivable)  # remote control link lost
+    assert gate.tick() == (0.0, 0.0)
+    assert gate.command(A, 0.5, 0.0) == "the base refuses commands: base error 0x0006"
+    base.driver_status = BaseStatus(link_up=True, control_mode=int(p.ControlMode.RC),
+                                    vehicle_state=int(p.VehicleState.NORMAL))
+    assert gate.tick() == (0.0, 0.0)
+    assert gate.command(A, 0.5, 0.0) == "the base refuses commands: base not in CAN command mode"

@@ -14,7 +14,9 @@ Rules:
   once (a limited deceleration would delay every stop), and a reversal passes through zero.
 - An emergency stop (from any session) latches: zero, and every command refused, until the
   holder clears it explicitly. A clear needs a fresh command before the robot moves again.
-- While the base reports an error code or its CAN link is down, commands are refused and zero
+- While the base reports a fault (the driver's `status().fault`: an error bit that is not only a
+  warning, or an e-stop; a status without it: any error code), is out of CAN command mode
+  (`can_drive`) or its CAN link is down, commands are refused and zero
   is sent (so the base gets zero as soon as it is back).
 - The gate sends to the base on every tick, `rate_hz` (50 Hz) whether or not anyone drives, so
   the base's own command timeout never fires under an operator; it also ticks at once when a
@@ -291,11 +293,17 @@ class CommandGate:
         try:
             status = self.base.status()
             link_up, error_code = bool(status.link_up), int(status.error_code)
+            # The driver's status knows which bits are faults (an under-voltage warning still drives);
+            # a status without `fault` is judged by its error code alone.
+            faulted = bool(getattr(status, "fault", error_code != 0))
+            can_drive = bool(getattr(status, "can_drive", True))
         except Exception as error:  # a driver that cannot say is a base we cannot trust
             return f"base status unavailable ({error})"
         if not link_up:
             return "CAN link down"
-        return None if error_code == 0 else f"base error 0x{error_code:04x}"
+        if faulted:
+            return f"base error 0x{error_code:04x}"
+        return None if can_drive else "base not in CAN command mode"
 
     def _expire(self, now: float) -> None:
         """Lock held: drop a lease not renewed for lease_timeout_s."""

@@ -46,6 +46,12 @@ class SimSourceConfig:
     """Decode all images before the replay starts (benchmarks: keeps PNG decoding out of the agent's cost)."""
     record_ground_truth: bool = True
     """Record the synthetic world's instance images on /sim/instance (off: only what a real robot records)."""
+    teleop: Annotated[bool, tyro.conf.arg(aliases=["--teleop"])] = False
+    """Drive the synthetic robot live with `rag3dsg teleop` instead of replaying the scripted lap: a simulated
+    SCOUT MINI on a virtual CAN bus behind the real driver and teleop gate, sensors rendered where it is, stopped
+    by walls and furniture; the run lasts --seconds (edge_agent/sensors/sim_live.py)."""
+    camera_rate_hz: float = 5.0
+    """Camera rate of the live synthetic robot (--teleop), Hz: the renderer takes 65-120 ms a frame, so not 30 Hz."""
 
     def __post_init__(self) -> None:
         if self.scene is not None:
@@ -55,6 +61,10 @@ class SimSourceConfig:
                 raise ConfigError(f"unknown scene {self.scene!r} for --sim; choose one of {', '.join(SCENES)}")
         if not self.seconds > 0:
             raise ConfigError(f"sim.seconds must be positive, got {self.seconds!r}")
+        if not 0.5 <= self.camera_rate_hz <= 30:
+            raise ConfigError(f"sim.camera_rate_hz must be within 0.5..30, got {self.camera_rate_hz!r}")
+        if self.teleop and (self.scene is None or self.replay is not None):
+            raise ConfigError("--teleop drives a synthetic world live: give --sim SCENE, without --sim.replay")
 
 
 @dataclass

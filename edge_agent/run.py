@@ -7,13 +7,16 @@ import logging
 import signal
 import threading
 from pathlib import Path
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 from edge_agent.config import AgentConfig
 from edge_agent.pipeline import CaptureSummary, EdgePipeline
 from edge_agent.sensors.base import SensorSource
 from shared.se3 import Pose
 from shared.errors import ConfigError
+
+if TYPE_CHECKING:
+    from shared.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +43,34 @@ def simulated_sources(config: AgentConfig) -> tuple[list[SensorSource], Pose]:
     source = SimulatedSensors(SimReplayConfig(run_dir=run_dir, realtime=sim.realtime, preload_images=sim.preload_images,
                                               ground_truth=sim.record_ground_truth))
     return [source], calibration.T_map_odom
+
+
+def live_simulated_sources(config: AgentConfig) -> tuple[list[SensorSource], Pose, "World"]:
+    """The synthetic robot driven live (--sim SCENE --teleop): the SCOUT MINI driver on a virtual CAN
+    bus of its own, the simulated base on it (owned by the live sensors, which render where it is),
+    and the teleop gate over the driver: an operator drives it exactly as the robot."""
+    import uuid
+
+    from edge_agent.sensors.scout_mini import ScoutMini
+    from edge_agent.sensors.sim_live import LiveSimSensors
+    from shared.sim.scenes import generate_world
+
+    sim = config.sim
+    world = generate_world(sim.scene, sim.seed)
+    channel = f"sim-scout-{uuid.uuid4().hex[:10]}"
+    live = LiveSimSensors(world, channel, seed=sim.seed, camera_rate_hz=sim.camera_rate_hz,
+                          ground_truth=sim.record_ground_truth)
+    config.poses.extrinsics = live.extrinsics
+    config.lio_time_base = "host"  # the live sim stamps every stream on the host clock
+    config.base.enabled, config.base.interface, config.base.channel = True, "virtual", channel
+    config.teleop.enabled = True
+    if not config.recorder.capture_name:
+        config.recorder.capture_name = "capture"
+    log.info("driving the synthetic %s world live for %.0f s: camera at %.1f Hz (the renderer cannot keep 30 Hz), "
+             "IMU %.0f Hz, LIO %.0f Hz; the simulated base is on virtual CAN %s", sim.scene, sim.seconds,
+             sim.camera_rate_hz, live.imu_rate_hz, live.imu_rate_hz / live.lio_every, channel)
+    # The driver first: stopped first, its last zero reaches a base that still listens.
+    return [ScoutMini(config.base), live], live.T_map_odom, world
 
 
 def live_sources(config: AgentConfig) -> list[SensorSource]:
@@ -123,15 +154,20 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
     `progress(frames, total)`: the frames posed so far, of the replay's frames (total 0 from devices)."""
     stop = stop or threading.Event()
     simulated = config.sim.scene is not None or config.sim.replay is not None
-    if simulated:
+    live_world = None
+    if simulated and config.sim.teleop:
+        sources, T_map_odom, live_world = live_simulated_sources(config)
+    elif simulated:
         sources, T_map_odom = simulated_sources(config)
     else:
         sources, T_map_odom = live_sources(config), None
     if config.teleop.enabled:
         _the_base(sources)  # refused before a capture directory exists
-    pipeline = EdgePipeline(config, sources, T_map_odom=T_map_odom, virtual_time=simulated and not config.sim.realtime)
+    pipeline = EdgePipeline(config, sources, T_map_odom=T_map_odom, virtual_time=simulated and not config.sim.realtime and live_world is None)
     log.info("recording to %s", pipeline.recorder.capture_dir)
-    if simulated:
+    if live_world is not None:  # the synthetic world's ground truth travels with its capture
+        live_world.save(pipeline.recorder.capture_dir / "world.json")
+    elif simulated:
         # The synthetic world's ground truth travels with its capture (evaluation, simulated providers).
         import shutil
 
@@ -151,9 +187,16 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
     total = sum(len(getattr(source, "frames", ())) for source in sources) if simulated else 0
     reporter = _report_frames(pipeline, total, progress, reported) if progress is not None else None
     teleop = _TeleopBeside(config, sources, stop) if config.teleop.enabled else None
+    # Driven live, the synthetic run lasts --seconds, as a rendered one does.
+    timer = threading.Timer(config.sim.seconds, stop.set) if live_world is not None else None
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
     try:
         return pipeline.run(stop if teleop is None else teleop.pipeline_stop)
     finally:
+        if timer is not None:
+            timer.cancel()
         if teleop is not None:
             teleop.close()
         for signum, handler in previous.items():

@@ -8,6 +8,8 @@ What it does, in the real base's terms (sources in shared/scout_mini/protocol.py
   `rc_holds_control`, the remote controller's SWB switch in its RC position);
 - it obeys 0x111 within the hardware's speed limits and the acceleration limits of its config,
   and stops by itself when no 0x111 has come for 500 ms; a fault (`set_fault`) stops it too;
+- given a `blocked` check (the live synthetic world: shared/sim/collision.py), it refuses a step
+  into a wall or furniture and stops there (logged once per contact, counted in `blocked_steps`);
 - it integrates the skid-steer model: the wheels' encoders count their commanded travel, the
   ground takes each wheel's travel times (1 + seeded slip noise), so the wheel odometry drifts
   from the true pose the way a real one does;
@@ -25,7 +27,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -105,6 +107,13 @@ class ScoutBaseModel:
         """0x111 frames ignored: not in CAN mode, or faulted."""
         self.timeouts = 0
         """Times the base stopped because 0x111 stopped coming."""
+        self.blocked: Optional[Callable[[PlanarPose], Optional[str]]] = None
+        """Asked before every step with the pose it would reach: what is in the way (a step that would
+        collide is refused and the base stops, as against a wall), or None. None: nothing is in the way."""
+        self.blocked_steps = 0
+        """Steps refused because something was in the way."""
+        self.blocked_by: Optional[str] = None
+        """What stopped the latest step ('the wall', 'desk 12'); None once a step goes through."""
         self._target = (0.0, 0.0)
         self._last_command_s: Optional[float] = None
         self._count = 0
@@ -154,9 +163,20 @@ class ScoutBaseModel:
         left, right = wheel_speeds(self.linear_mps, self.angular_rps, cfg.track_m)
         slip = [float(s) for s in self._rng.normal(0.0, cfg.slip_std, size=2)]  # drawn every tick, moving or not
         d_left, d_right = left * cfg.tick_s, right * cfg.tick_s
-        self.wheel_travel_m[0] += d_left
-        self.wheel_travel_m[1] += d_right
-        self.pose = advance(self.pose, d_left * (1 + slip[0]), d_right * (1 + slip[1]), cfg.track_m)
+        pose = advance(self.pose, d_left * (1 + slip[0]), d_right * (1 + slip[1]), cfg.track_m)
+        obstacle = self.blocked(pose) if self.blocked is not None and (d_left or d_right) else None
+        if obstacle is not None:  # it stops against the obstacle: no travel, no speed, the command dropped
+            if self.blocked_by is None:
+                log.info("simulated base: stopped by %s at (%.2f, %.2f) in its start frame", obstacle, pose.x, pose.y)
+            self.blocked_steps += 1
+            self.blocked_by, self._target = obstacle, (0.0, 0.0)
+            self.linear_mps = self.angular_rps = 0.0
+        else:
+            if d_left or d_right:
+                self.blocked_by = None
+            self.wheel_travel_m[0] += d_left
+            self.wheel_travel_m[1] += d_right
+            self.pose = pose
         frames: list[p.CanFrame] = []
         if self.ticks % self._feedback_every == 0:
             frames += self._feedback()

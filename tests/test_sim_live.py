@@ -75,3 +75,32 @@ def test_driven_forward_the_imu_and_lio_follow_the_base(office):
     # in whatever axes the mount gives it: compare distances).
     assert math.hypot(*lio[-1].pose.translation[:2]) == pytest.approx(math.hypot(truth.x, truth.y), abs=0.1)
     assert max(np.linalg.norm(s.linear_velocity) for s in lio) == pytest.approx(0.5, abs=0.05)
+
+
+@pytest.mark.slow
+def test_driven_at_the_wall_the_live_base_stops_there(office):
+    """From the office's start pose (heading +x, the east wall 3.9 m ahead, nothing between),
+    5 s at 1 m/s: the base stops with its front at the wall instead of passing through."""
+    channel = f"live-{uuid.uuid4().hex[:8]}"
+    live = LiveSimSensors(office, channel, camera_rate_hz=1.0)
+    live.start(lambda sample: None)
+    bus = can.Bus(interface="virtual", channel=channel)
+
+    def send(value) -> None:
+        frame = p.encode(value)
+        bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
+
+    try:
+        send(p.ControlModeConfig(p.ControlMode.CAN))
+        end = time.monotonic() + 5.5
+        while time.monotonic() < end:
+            send(p.MotionCommand(1.0, 0.0))
+            time.sleep(0.02)
+        T_map_base, linear, _ = live._read_base()
+    finally:
+        bus.shutdown()
+        live.stop()
+    wall_x = office.room.size[0] / 2.0
+    front = T_map_base.translation[0] + 0.306 * math.cos(T_map_base.yaw())
+    assert live.base.model.blocked_by == "the wall" and live.base.model.blocked_steps > 0
+    assert wall_x - 0.1 < front <= wall_x + 1e-6 and linear == 0.0

@@ -73,9 +73,10 @@ def test_the_shared_types_import_nothing_from_the_backend():
 
 
 # ground truth off the production path ---------------------------------------------------------
-SIMULATION_AND_EVALUATION = ("shared/sim/", "backend/simulated/", "backend/eval/", "edge_agent/sensors/sim.py")
+SIMULATION_AND_EVALUATION = ("shared/sim/", "backend/simulated/", "backend/eval/", "edge_agent/sensors/sim.py",
+                             "edge_agent/sensors/sim_live.py")
 """Where the synthetic world's ground truth may be read: the world itself, its side channel and
-simulated providers, evaluation, and the robot side's simulated devices."""
+simulated providers, evaluation, and the robot side's simulated devices (replayed, and driven live)."""
 SIMULATION_ENTRY_POINTS = {"backend/demo.py", "backend/cli.py", "edge_agent/run.py", "edge_agent/config.py"}
 """`rag3dsg demo`, `rag3dsg sim` and `edge-agent run --sim SCENE` run the synthetic world (the
 pipelines do not see it; edge_agent/config.py checks SCENE against the scene names)."""

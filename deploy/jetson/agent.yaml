@@ -28,6 +28,10 @@ sim:
   preload_images: false
   # Record the synthetic world's instance images on /sim/instance (off: only what a real robot records).
   record_ground_truth: true
+  # Drive the synthetic robot live with `rag3dsg teleop` instead of replaying the scripted lap (needs scene).
+  teleop: false
+  # Camera rate of the live synthetic robot (--teleop), Hz: the renderer takes 65-120 ms a frame, so not 30 Hz.
+  camera_rate_hz: 5.0
 # The D435.
 realsense:
   # Serial number of the camera to open; None takes the first RealSense found.
@@ -146,6 +150,36 @@ base:
   # `edge-agent run` fails (one line, no capture) when the SocketCAN interface is missing or down at the start;
   # False starts anyway and keeps trying in the background.
   require_device_at_start: true
+# Driving the base from `rag3dsg teleop` through the safety gate (off unless teleop.enabled; needs base.enabled).
+teleop:
+  # Fastest forward or backward speed passed to the base (m/s); faster commands are clamped.
+  max_linear_mps: 1.0
+  # Fastest turn rate passed to the base (rad/s); faster commands are clamped.
+  max_angular_rps: 1.0
+  # Fastest speed-up (m/s^2): 0 to 1 m/s in one second. Slowing down is never limited.
+  max_linear_accel_mps2: 1.0
+  # Fastest turn-rate speed-up (rad/s^2): 0 to 1 rad/s in half a second. Slowing is never limited.
+  max_angular_accel_rps2: 2.0
+  # No command from the operator for this long: zero velocity.
+  command_timeout_s: 0.25
+  # The operator's lease lapses this long after its last claim, renew or command (a crashed client frees the robot).
+  lease_timeout_s: 2.0
+  # How often the gate sends to the base, driven or not (the SCOUT MINI stops by itself without commands).
+  rate_hz: 50.0
+  # Accept an operator's commands (`rag3dsg teleop`) and drive the base through the gate.
+  enabled: false
+  # The Zenoh session the operator reaches (peer on the LAN, or client of a router).
+  zenoh:
+    # peer: talk directly on the LAN; client: go through a Zenoh router.
+    mode: peer
+    # Endpoints to connect to, e.g. ["tcp/192.168.1.10:7447"] (a router in client mode).
+    connect: []
+    # Endpoints to listen on, e.g. ["tcp/0.0.0.0:7447"]; empty lets Zenoh choose in peer mode.
+    listen: []
+    # Discover peers on the LAN by multicast (turn off on networks that block it, and in tests).
+    multicast_scouting: true
+    # Further Zenoh settings: key path -> JSON5 value text, applied last.
+    extra_json5: {}
 # Aligning the CH110's millisecond counter to the host clock (USB-serial latency floor about 1 ms).
 imu_clock:
   # Smallest delay from capture to host arrival that no sample beats, seconds (transport, processing);

@@ -126,11 +126,24 @@ class _TeleopBeside:
 
     def __init__(self, config: AgentConfig, sources: list[SensorSource], stop: threading.Event) -> None:
         from edge_agent.teleop.zenoh_commands import RobotTeleop
+        from shared.zenoh_session import open_session
 
+        base = _the_base(sources)
+        try:
+            self._session = open_session(config.teleop.zenoh)
+        except (ConfigError, ImportError):
+            raise
+        except Exception as error:  # zenoh's own ZError: an endpoint in use or unreachable
+            raise ConfigError(f"teleop: cannot open its Zenoh session ({str(error).split(' at /')[0]}); "
+                              "check --teleop.zenoh.*") from error
         self.pipeline_stop = threading.Event()
         self._closed = threading.Lock()
         self._done = False
-        self.robot = RobotTeleop(config.teleop, config.robot, _the_base(sources))
+        try:
+            self.robot = RobotTeleop(config.teleop, config.robot, base, session=self._session)
+        except BaseException:
+            self._session.close()
+            raise
         self._relay = threading.Thread(target=self._stop_after, args=(stop,), name="teleop-stop", daemon=True)
         self._relay.start()
 
@@ -144,7 +157,10 @@ class _TeleopBeside:
         with self._closed:
             if not self._done:
                 self._done = True
-                self.robot.close()
+                try:
+                    self.robot.close()
+                finally:
+                    self._session.close()
         self.pipeline_stop.set()  # the pipeline ended by itself: the relay ends too
 
 
@@ -161,9 +177,15 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
         sources, T_map_odom = simulated_sources(config)
     else:
         sources, T_map_odom = live_sources(config), None
-    if config.teleop.enabled:
-        _the_base(sources)  # refused before a capture directory exists
-    pipeline = EdgePipeline(config, sources, T_map_odom=T_map_odom, virtual_time=simulated and not config.sim.realtime and live_world is None)
+    # The gate first: no base, or a Zenoh endpoint it cannot open, is refused before a capture directory exists.
+    teleop = _TeleopBeside(config, sources, stop) if config.teleop.enabled else None
+    try:
+        pipeline = EdgePipeline(config, sources, T_map_odom=T_map_odom,
+                                virtual_time=simulated and not config.sim.realtime and live_world is None)
+    except BaseException:
+        if teleop is not None:
+            teleop.close()
+        raise
     log.info("recording to %s", pipeline.recorder.capture_dir)
     if live_world is not None:  # the synthetic world's ground truth travels with its capture
         live_world.save(pipeline.recorder.capture_dir / "world.json")
@@ -186,7 +208,6 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
     reported = threading.Event()
     total = sum(len(getattr(source, "frames", ())) for source in sources) if simulated else 0
     reporter = _report_frames(pipeline, total, progress, reported) if progress is not None else None
-    teleop = _TeleopBeside(config, sources, stop) if config.teleop.enabled else None
     # Driven live, the synthetic run lasts --seconds, as a rendered one does.
     timer = threading.Timer(config.sim.seconds, stop.set) if live_world is not None else None
     if timer is not None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import threading
 import time
 import uuid
@@ -74,3 +75,18 @@ def test_an_operator_drives_the_simulated_base_through_edge_agent_run(tmp_path):
     # 1.5 s at up to 0.5 m/s after a 0.5 s ramp (1 m/s^2): about 0.6 m straight ahead.
     assert 0.4 < last[0] < 0.8 and abs(last[1]) < 0.1
     assert max(o.twist.twist.linear.x for o in recorded[topics.CHASSIS_ODOMETRY.name]) > 0.4
+
+
+def test_a_teleop_endpoint_in_use_is_one_line_and_no_capture(tmp_path, capsys):
+    port = free_tcp_port()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", port))
+        taken.listen()
+        code = edge_agent(["run", "--camera", "none", "--imu", "none", "--odometry", "none", "--base.enabled",
+                           "--base.interface", "virtual", "--base.channel", f"scout-{uuid.uuid4().hex[:10]}",
+                           "--teleop.enabled", "--teleop.zenoh.listen", f"tcp/127.0.0.1:{port}",
+                           "--teleop.zenoh.no-multicast-scouting", "--out", str(tmp_path), "--recorder.capture-name", "cap"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "teleop: cannot open its Zenoh session" in err and "Address already in use" in err and "Traceback" not in err
+    assert not (tmp_path / "cap").exists()

@@ -90,3 +90,44 @@ def test_a_teleop_endpoint_in_use_is_one_line_and_no_capture(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "teleop: cannot open its Zenoh session" in err and "Address already in use" in err and "Traceback" not in err
     assert not (tmp_path / "cap").exists()
+
+
+@pytest.mark.slow
+def test_the_scripted_teleop_sequence_moves_the_base_a_metre_and_a_quarter_turn(tmp_path):
+    """Issue 18's closed loop through the whole teleop path (operator over Zenoh -> gate ->
+    driver -> virtual CAN -> simulated base): 2 s forward at 0.5 m/s, then 90 degrees at 1 rad/s.
+    With the gate's and the base's 1 m/s^2 ramps (0.125 m up, 0.125 m down) that is 1.0 m; the
+    capture's /chassis/odom must say 1.0 m within 5 % and 90 degrees within 5."""
+    import math
+
+    channel, port = f"scout-{uuid.uuid4().hex[:10]}", free_tcp_port()
+    capture, errors = tmp_path / "cap", []
+
+    def operator() -> None:
+        try:
+            driver = ScriptedOperator(port, "scout")
+            try:
+                driver.claim()
+                driver.drive(0.5, 0.0, 2.0)
+                driver.drive(0.0, 1.0, math.pi / 2)
+            finally:
+                driver.close()
+            time.sleep(1.0)  # the base brakes and its last odometry is recorded
+        except BaseException as error:  # reported by the assertion below
+            errors.append(error)
+        finally:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with SimulatedScoutBase(channel, config=SimBaseConfig(seed=3)):
+        thread = threading.Thread(target=operator, daemon=True)
+        thread.start()
+        code = edge_agent(["run", "--camera", "none", "--imu", "none", "--odometry", "none", "--base.enabled",
+                           "--base.interface", "virtual", "--base.channel", channel, "--teleop.enabled",
+                           "--teleop.zenoh.listen", f"tcp/127.0.0.1:{port}", "--teleop.zenoh.no-multicast-scouting",
+                           "--out", str(tmp_path), "--recorder.capture-name", "cap", "--health.no-console"])
+        thread.join(15)
+    assert not errors, errors
+    assert code == 0
+    last = messages.pose_from_msg(read_topics(capture, {topics.CHASSIS_ODOMETRY.name})[topics.CHASSIS_ODOMETRY.name][-1])
+    assert math.hypot(last.translation[0], last.translation[1]) == pytest.approx(1.0, rel=0.05)
+    assert math.degrees(last.yaw()) == pytest.approx(90.0, abs=5.0)

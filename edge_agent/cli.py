@@ -5,6 +5,7 @@
     edge-agent info CAPTURE                                   topics, counts, rates, gaps, pose coverage
     edge-agent recover CAPTURE_OR_FILE [--out DIR]            rebuild files a crash left without a footer
     edge-agent topics                                         the recorded topics and their Zenoh keys
+    edge-agent doctor --config agent.yaml                     check the robot before a run (exit 1: a check failed)
 
 Every command parses a typed config with shared/config.py `parse_cli` (so each takes
 `--config FILE.yaml` too); the positional arguments are the fields marked tyro.conf.Positional.
@@ -135,11 +136,24 @@ def topics_command(args: Sequence[str]) -> int:
     return 0
 
 
+def doctor_command(args: Sequence[str]) -> int:
+    from edge_agent.doctor import DoctorConfig, exit_code, format_results, run_checks
+
+    config = parse_cli(DoctorConfig, list(args), prog="edge-agent doctor",
+                       description="Check the robot before a run (same config and flags as `edge-agent run`): "
+                                   "camera, CH110, CAN base, LIO odometry, clocks, disk, Zenoh router; exit 1 "
+                                   "when a required check fails.")
+    results = run_checks(config)
+    print(format_results(results))
+    return exit_code(results)
+
+
 COMMANDS = {
     "run": (run_command, "capture from the devices (--config FILE) or the synthetic world (--sim SCENE)"),
     "info": (info_command, "topics, counts, rates, gaps and pose coverage of a capture"),
     "recover": (recover_command, "rebuild capture files a crash left without a footer"),
     "topics": (topics_command, "print the recorded topics, their ROS 2 types and Zenoh keys"),
+    "doctor": (doctor_command, "check the robot's devices, clocks, disk and router before a run"),
 }
 
 

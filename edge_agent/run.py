@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Callable, Optional
 from edge_agent.config import AgentConfig
 from edge_agent.pipeline import CaptureSummary, EdgePipeline
 from edge_agent.sensors.base import SensorSource
+from edge_agent.systemd_notify import ServiceNotifier
 from shared.se3 import Pose
 from shared.errors import ConfigError
 
@@ -213,9 +214,12 @@ def run_agent(config: AgentConfig, stop: threading.Event | None = None,
     if timer is not None:
         timer.daemon = True
         timer.start()
+    # Under systemd (Type=notify): READY=1 once sensor data is recorded, watchdog pings, STOPPING=1.
+    notifier = ServiceNotifier(stop, ready=lambda: set(pipeline.recorder.stats().messages_per_topic) - {"/tf_static"})
     try:
         return pipeline.run(stop if teleop is None else teleop.pipeline_stop)
     finally:
+        notifier.close()
         if timer is not None:
             timer.cancel()
         if teleop is not None:

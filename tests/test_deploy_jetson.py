@@ -250,3 +250,18 @@ def test_a_dead_notify_socket_is_a_warning_not_a_crash(tmp_path, monkeypatch, ca
     monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "nobody"))
     assert not systemd_notify.notify("READY=1")
     assert "sd_notify 'READY=1'" in caplog.text
+
+
+@pytest.mark.slow
+def test_run_agent_tells_systemd_ready_then_stopping(tmp_path, monkeypatch):
+    from shared.sim.pipeline import SimConfig, run_sim
+    from tests.sim_util import replay_agent_config
+    from edge_agent.run import run_agent
+
+    run_sim(SimConfig(scene="office", seed=3, seconds=1.0, out=tmp_path / "sim"))
+    server = NotifySocket(str(tmp_path / "notify"))
+    monkeypatch.setenv("NOTIFY_SOCKET", str(tmp_path / "notify"))
+    monkeypatch.delenv("WATCHDOG_USEC", raising=False)
+    summary = run_agent(replay_agent_config(tmp_path / "sim", tmp_path / "captures"))
+    assert summary.capture_dir.is_dir()
+    assert server.receive_until("STOPPING=1") == ["READY=1", "STOPPING=1"]

@@ -162,6 +162,9 @@ def test_a_second_real_run_into_a_root_changes_nothing(tmp_path):
     assert 'ATTRS{serial}=="0001"' in rule
     assert matches(parse_udev(tmp_path / "etc/udev/rules.d/99-ch110.rules")[0])["serial"] == "0001"
     assert oct((tmp_path / "etc/rag3dsg/stream.key").stat().st_mode & 0o777) == "0o600"
+    from shared.stream import load_stream_key
+
+    assert len(load_stream_key(tmp_path / "etc/rag3dsg/stream.key")) == 32  # the key the agent reads
     second = setup(*args)
     assert tree_hashes(tmp_path) == installed
     assert "+ install" not in second.stdout and "+ mkdir" not in second.stdout

@@ -118,7 +118,8 @@ make_dir "$captures"
 put_once "$here/agent.yaml" /etc/rag3dsg/agent.yaml 0644
 if [ -e "$root/etc/rag3dsg/stream.key" ]; then echo "= $root/etc/rag3dsg/stream.key (exists, kept)"; else
     # One key per robot; copy the same file to the server (deploy/README.md, "The stream key").
-    "$python" -c "import secrets; print(secrets.token_hex(32))" | put /etc/rag3dsg/stream.key 0600
+    # 32 random bytes as 64 hex digits, as `python -c "import secrets; print(secrets.token_hex(32))"`.
+    printf '%s\n' "$(od -An -N32 -tx1 /dev/urandom | tr -d ' \n')" | put /etc/rag3dsg/stream.key 0600
 fi
 if [ "$do_systemctl" = 1 ]; then
     run chown -R "$user:$user" "$root/var/lib/rag3dsg" "$root$captures"

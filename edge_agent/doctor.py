@@ -264,9 +264,9 @@ def check_clocks(config: DoctorConfig, probes: DoctorProbes) -> CheckResult:
     except (OSError, subprocess.TimeoutExpired) as error:
         return CheckResult(name, "FAIL", f"chronyc tracking failed: {error}", "sudo systemctl restart chrony "
                            "(deploy/jetson/clocks.md)", required=False)
-    fields = dict(line.split(":", 1) for line in out.stdout.splitlines() if ":" in line)
-    system_time = fields.get("System time ", fields.get("System time", "")).strip()
-    leap = fields.get("Leap status ", fields.get("Leap status", "")).strip()
+    fields = {key.strip(): value.strip() for key, value in
+              (line.split(":", 1) for line in out.stdout.splitlines() if ":" in line)}
+    system_time, leap = fields.get("System time", ""), fields.get("Leap status", "")
     if out.returncode != 0 or not system_time:
         return CheckResult(name, "FAIL", f"chronyc tracking: {(out.stderr or out.stdout).strip()[:120]}",
                            "sudo systemctl restart chrony (deploy/jetson/clocks.md)", required=False)
@@ -366,8 +366,9 @@ def format_results(results: list[CheckResult]) -> str:
         if r.status == "FAIL" or (r.fix and r.status == "SKIP"):
             lines.append(f"{'':<4}  {'':<{width}}  fix: {r.fix}")
     failed = [r.name for r in results if r.status == "FAIL" and r.required]
+    optional = [r.name for r in results if r.status == "FAIL" and not r.required]
     lines.append(f"doctor: {len(failed)} required check(s) failed: {', '.join(failed)}" if failed
-                 else "doctor: ready to run")
+                 else "doctor: ready to run" + (f" (failed, not required: {', '.join(optional)})" if optional else ""))
     return "\n".join(lines)
 
 

@@ -243,3 +243,36 @@ def test_an_unreachable_zenoh_router_fails_and_a_running_one_passes(tmp_path):
         router.close()
     assert code == 0, results["Zenoh router"].detail
     assert results["Zenoh router"].status == "PASS"
+
+
+CHRONY_TRACKING = """Reference ID    : C0A80101 (192.168.1.1)
+Stratum         : 3
+System time     : {offset} seconds fast of NTP time
+Last offset     : +0.000001234 seconds
+Leap status     : {leap}
+"""
+
+
+def fake_chronyc(tmp_path, offset: str, leap: str) -> str:
+    """A stand-in for chronyc: a script printing what `chronyc tracking` prints."""
+    script = tmp_path / "chronyc"
+    script.write_text("#!/bin/sh\ncat <<'END'\n" + CHRONY_TRACKING.format(offset=offset, leap=leap) + "END\n")
+    script.chmod(0o755)
+    return str(script)
+
+
+def test_clocks_from_chronyc_tracking_and_unknown_without_it(tmp_path):
+    def clocks(chronyc):
+        results, text, code = doctor(NOTHING_ELSE, tmp_path, DoctorProbes(free_bytes=lambda _p: 10**12, chronyc=chronyc))
+        return results["clocks"], text, code
+
+    result, _, code = clocks(fake_chronyc(tmp_path, "0.000012345", "Normal"))
+    assert (result.status, code) == ("PASS", 0)
+    assert result.detail == "chrony: 0.000012345 seconds fast of NTP time, leap status Normal"
+    result, text, code = clocks(fake_chronyc(tmp_path, "0.250000000", "Not synchronised"))
+    assert result.status == "FAIL" and "chronyc sources" in result.fix and "fix: wait for chrony" in text
+    assert code == 0  # not required: the agent aligns the device clocks itself
+    assert text.splitlines()[-1] == "doctor: ready to run (failed, not required: clocks)"
+    result, text, code = clocks(None)
+    assert result.status == "SKIP" and result.detail.startswith("offset unknown: chronyc is not installed")
+    assert "fix: sudo apt install chrony" in text and code == 0

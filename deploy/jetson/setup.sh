@@ -99,7 +99,7 @@ if [ "$do_install" = 1 ]; then
     run apt-get install -y --no-install-recommends python3-venv chrony can-utils
     [ -x "$root$venv/bin/python" ] || run "$python" -m venv "$root$venv"
     run "$root$venv/bin/python" -m pip install --upgrade pip
-    run "$root$venv/bin/python" -m pip install -c "$repo/constraints.txt" "$repo[edge]"
+    run "$root$venv/bin/python" -m pip install -c "$repo/constraints.txt" "${repo}[edge]"
 else
     echo "- skipped: apt-get install, the venv at $root$venv and pip install '.[edge]' (--no-install)"
 fi

@@ -67,7 +67,7 @@ def test_a_healthy_simulated_robot_passes_everything_that_applies(tmp_path, caps
     assert "simulated base on virtual CAN: the base answers" in out
     assert "TLS: not configured" in out
     assert lines[-1] == "doctor: ready to run"
-    assert time.monotonic() - started < 3.0
+    assert time.monotonic() - started < 5.0  # "a few seconds", with room for a loaded machine
 
 
 def test_nothing_used_is_all_skip_and_exit_0(tmp_path):

@@ -136,6 +136,21 @@ def live_command(args: Sequence[str]) -> int:
     return 0
 
 
+def router_command(args: Sequence[str]) -> int:
+    from backend.router import RouterConfig, run_router
+
+    args = list(args)
+    # `--config FILE.json5` names the Zenoh file; parse_cli keeps --config for saved YAML configs.
+    at = args.index("--config") if "--config" in args else -1
+    if 0 <= at < len(args) - 1 and args[at + 1].endswith((".json5", ".json")):
+        args[at] = "--zenoh-config"
+    config = parse_cli(RouterConfig, args, prog="rag3dsg router",
+                       description="Run a Zenoh router (mutual TLS, access control by certificate) from a Zenoh JSON5 file.")
+    run_router(config)
+    print("rag3dsg router: stopped")
+    return 0
+
+
 def teleop_command(args: Sequence[str]) -> int:
     from backend.teleop.client import run_teleop
     from backend.teleop.config import TeleopClientConfig
@@ -216,6 +231,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
     "teleop": (teleop_command, "drive a robot from the keyboard or a gamepad through its command gate (one operator at a time)"),
+    "router": (router_command, "run the server's Zenoh router with mutual TLS and access control (deploy/server/router.json5)"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),
     "eval": (eval_command, "score a build run's scene graph against ground truth (world.json or a hand-checked YAML file)"),
     "view": (view_command, "open a capture or a run's recording in the Rerun viewer (--save FILE.rrd writes it instead)"),

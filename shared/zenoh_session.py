@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from shared.errors import ConfigError
+from shared.tls_files import TlsConfig, check_tls_files, tls_json5
 
 
 
@@ -27,6 +28,8 @@ class ZenohConfig:
     """Endpoints to listen on, e.g. ["tcp/0.0.0.0:7447"]; empty lets Zenoh choose in peer mode."""
     multicast_scouting: bool = True
     """Discover peers on the LAN by multicast (turn off on networks that block it, and in tests)."""
+    tls: TlsConfig = field(default_factory=TlsConfig)
+    """Mutual TLS (paths to the CA, this node's certificate and key); off unless root_ca is set."""
     extra_json5: dict[str, str] = field(default_factory=dict)
     """Further Zenoh settings: key path -> JSON5 value text, applied last."""
 
@@ -37,12 +40,14 @@ def open_session(config: ZenohConfig):
         import zenoh
     except ImportError as exc:
         raise ImportError("Zenoh is not installed: pip install 'rag3dsg[edge]' (robot) or 'rag3dsg[backend]' (server)") from exc
+    check_tls_files(config.tls)  # a missing, expired or mismatched file is one line, before Zenoh runs
     conf = zenoh.Config()
     settings = {
         "mode": json.dumps(config.mode),
         "connect/endpoints": json.dumps(list(config.connect)),
         "listen/endpoints": json.dumps(list(config.listen)),
         "scouting/multicast/enabled": json.dumps(bool(config.multicast_scouting)),
+        **({"transport/link/tls": json.dumps(tls_json5(config.tls))} if config.tls.enabled else {}),
         **config.extra_json5,
     }
     for key, value in settings.items():

@@ -117,6 +117,11 @@ lio:
     listen: []
     # Discover peers on the LAN by multicast (turn off on networks that block it, and in tests).
     multicast_scouting: true
+    # Mutual TLS (paths to the CA, this node's certificate and key); off unless root_ca is set.
+    tls:
+      root_ca: ""
+      certificate: ""
+      private_key: ""
     # Further Zenoh settings: key path -> JSON5 value text, applied last.
     extra_json5: {}
 # The SCOUT MINI chassis on CAN (off unless base.enabled).
@@ -178,6 +183,11 @@ teleop:
     listen: []
     # Discover peers on the LAN by multicast (turn off on networks that block it, and in tests).
     multicast_scouting: true
+    # Mutual TLS (paths to the CA, this node's certificate and key); off unless root_ca is set.
+    tls:
+      root_ca: ""
+      certificate: ""
+      private_key: ""
     # Further Zenoh settings: key path -> JSON5 value text, applied last.
     extra_json5: {}
 # Aligning the CH110's millisecond counter to the host clock (USB-serial latency floor about 1 ms).
@@ -338,6 +348,11 @@ stream:
     listen: []
     # Discover peers on the LAN by multicast (turn off on networks that block it, and in tests).
     multicast_scouting: true
+    # Mutual TLS (paths to the CA, this node's certificate and key); off unless root_ca is set.
+    tls:
+      root_ca: ""
+      certificate: ""
+      private_key: ""
     # Further Zenoh settings: key path -> JSON5 value text, applied last.
     extra_json5: {}
   # Zenoh priority of droppable topics (images): below reliable_priority so poses and IMU go first.

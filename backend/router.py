@@ -1,0 +1,89 @@
+"""`rag3dsg router`: a Zenoh router (mutual TLS, access control) from a Zenoh JSON5 file, no zenohd needed.
+
+The file (deploy/server/router.json5) holds the TLS and access-control settings; this module
+forces router mode, lets flags override the listen endpoints and the TLS files, and checks the
+router's own TLS files with shared/tls_files.py before Zenoh opens, so a missing, expired or
+mismatched certificate is one line rather than a rustls error.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from shared.errors import ConfigError
+from shared.tls_files import TlsConfig, check_tls_files
+
+
+@dataclass
+class RouterConfig:
+    """A Zenoh router for the robots, the backend and the operators."""
+
+    zenoh_config: str = "deploy/server/router.json5"
+    """The Zenoh JSON5 file (`rag3dsg router --config FILE.json5` names it too)."""
+    listen: list[str] = field(default_factory=list)
+    """Listen endpoints replacing the file's, e.g. ["tls/0.0.0.0:7447"]; empty keeps the file's."""
+    tls: TlsConfig = field(default_factory=TlsConfig)
+    """The router's CA, certificate and key, replacing the file's paths when root_ca is set."""
+
+
+def _tls_from_zenoh(conf) -> TlsConfig:
+    def get(key: str) -> str:
+        value = json.loads(conf.get_json(f"transport/link/tls/{key}"))
+        return value or ""
+    return TlsConfig(root_ca=get("root_ca_certificate"), certificate=get("listen_certificate"),
+                     private_key=get("listen_private_key"))
+
+
+def router_zenoh_config(config: RouterConfig):
+    """The zenoh.Config for `config`, its TLS files checked; ConfigError naming the problem otherwise."""
+    import zenoh
+
+    path = Path(config.zenoh_config)
+    if not path.is_file():
+        raise ConfigError(f"Zenoh router config {path} does not exist")
+    try:
+        conf = zenoh.Config.from_file(str(path))
+        conf.insert_json5("mode", '"router"')
+        if config.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
+        if config.tls.enabled:
+            conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(config.tls.root_ca))
+            conf.insert_json5("transport/link/tls/listen_certificate", json.dumps(config.tls.certificate))
+            conf.insert_json5("transport/link/tls/listen_private_key", json.dumps(config.tls.private_key))
+    except Exception as exc:  # zenoh raises its own ZError type
+        raise ConfigError(f"invalid Zenoh router config {path}: {exc}") from None
+    tls = _tls_from_zenoh(conf)
+    if tls.enabled:
+        check_tls_files(tls)
+    return conf
+
+
+def open_router(config: RouterConfig):
+    """An open zenoh.Session in router mode (close it to stop the router)."""
+    import zenoh
+
+    conf = router_zenoh_config(config)
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        raise ConfigError(f"the Zenoh router did not start ({config.zenoh_config}): {exc}") from None
+
+
+def run_router(config: RouterConfig, stop: Optional[threading.Event] = None) -> None:
+    """Run the router until Ctrl-C (or `stop` is set)."""
+    session = open_router(config)
+    try:
+        conf_listen = list(config.listen) or "the file's listen endpoints"
+        print(f"rag3dsg router: running ({config.zenoh_config}, {conf_listen}); Ctrl-C stops it", flush=True)
+        waiter = stop or threading.Event()
+        try:
+            while not waiter.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+    finally:
+        session.close()

@@ -181,3 +181,37 @@ def test_router_refuses_clients_without_a_certificate_from_its_ca(pki, router):
     # The impostor refused by our own check before Zenoh, naming the file.
     with pytest.raises(ConfigError, match="not signed by root_ca"):
         _client(router, _tls(pki, "impostor"))
+
+
+def test_router_carries_backfill_end_and_presence_on_the_robots_control_keys(pki, router):
+    import zenoh
+
+    backend = _client(router, _tls(pki, "backend-server"))
+    scout = _client(router, _tls(pki, "robot-scout"))
+    rover = _client(router, _tls(pki, "robot-rover"))  # a valid certificate, but no rules for it in router.json5
+    try:
+        ends = _Inbox(backend, "rag3dsg/*/@end")
+        alive: list[str] = []
+        presence = backend.liveliness().declare_subscriber("rag3dsg/*/@alive", lambda s: alive.append(str(s.key_expr)))
+
+        def answer(who: bytes):
+            return lambda query: query.reply("rag3dsg/scout/camera/color", who)
+
+        queryables = [scout.declare_queryable("rag3dsg/scout/@backfill", answer(b"from-scout")),
+                      rover.declare_queryable("rag3dsg/scout/@backfill", answer(b"from-rover"))]
+        _settle()
+        token = scout.liveliness().declare_token("rag3dsg/scout/@alive")
+        rover.put("rag3dsg/scout/@end", b"rover-ends-scout")
+        scout.put("rag3dsg/scout/@end", b"scout-end")
+        assert b"rover-ends-scout" not in [p for _, p in ends.wait_for(b"scout-end")]
+        replies = backend.get("rag3dsg/scout/@backfill", accept_replies=zenoh.ReplyKeyExpr.ANY,
+                              consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0)
+        assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [b"from-scout"]
+        assert "rag3dsg/scout/@alive" in alive
+        token.undeclare()
+        presence.undeclare()
+        for queryable in queryables:
+            queryable.undeclare()
+    finally:
+        for session in (rover, scout, backend):
+            session.close()

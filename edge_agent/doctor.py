@@ -5,7 +5,7 @@ line on FAIL); `CHECKS` is the one table of them, in the order they print. Every
 a device is bounded by a timeout, so the whole run takes a few seconds. A device the config does not
 use (`--camera none`, base.enabled off, ...) is SKIP, never FAIL. With `--sim SCENE` the synthetic
 devices stand in for the hardware: the CAN check talks to a simulated SCOUT MINI on a virtual bus
-(shared/sim/scout_base.py), the camera, IMU and LIO are the synthetic world's (edge_agent/sensors/sim.py).
+(shared/sim/scout_base.py, reached through edge_agent/sensors/sim_live.py), the camera, IMU and LIO are the synthetic world's (edge_agent/sensors/sim.py).
 
 The hardware probes are injectable (`DoctorProbes`): tests pass a pyrealsense2 context or a free-space
 function instead of the defaults; the product always uses the real ones.
@@ -190,8 +190,9 @@ def _listen_for_base(name: str, interface: str, channel: str, bitrate: int, list
 
     sim_base = None
     if simulated:
-        from shared.sim.scout_base import SimulatedScoutBase
-        sim_base = SimulatedScoutBase(channel, interface).start()
+        from edge_agent.sensors.sim_live import simulated_base
+
+        sim_base = simulated_base(channel, interface)
     try:
         try:
             bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)

@@ -58,6 +58,12 @@ _STREAM_RENDER = 5
 """The render noise's stream number (shared/sim/pipeline.py's)."""
 
 
+def simulated_base(channel: str, interface: str = "virtual") -> SimulatedScoutBase:
+    """A started simulated SCOUT MINI answering on `channel` (what `edge-agent doctor --sim` probes):
+    the synthetic world's devices are reached through this module, never shared.sim directly."""
+    return SimulatedScoutBase(channel, interface).start()
+
+
 def start_pose(world: World) -> Pose:
     """Where the synthetic robot starts: the scripted lap's first pose, flat on the floor."""
     from shared.sim.trajectory import Trajectory, TrajectoryConfig

@@ -343,9 +343,22 @@ def check_zenoh_router(config: DoctorConfig, probes: DoctorProbes) -> CheckResul
 
 
 def check_tls(config: DoctorConfig, probes: DoctorProbes) -> CheckResult:
-    """Hook for the robot's certificate checks (the TLS part of issue 19 adds them)."""
-    return CheckResult("TLS", "SKIP", "TLS: not configured (certificate checks come with the TLS deployment)",
-                       required=False)
+    """The stream's certificates (shared/tls_files.py): present, in date, signed by the CA and
+    matching their key; the same check the agent makes before it opens its session."""
+    name = "TLS"
+    tls = config.stream.zenoh.tls
+    if not config.stream.enabled or not tls.enabled:
+        return CheckResult(name, "SKIP", "TLS: not configured (stream.zenoh.tls.root_ca is empty)", required=False)
+    from shared.errors import ConfigError
+    from shared.tls_files import check_tls_files
+
+    try:
+        check_tls_files(tls)
+    except ConfigError as error:
+        return CheckResult(name, "FAIL", str(error),
+                           "issue the robot a certificate from the server's CA: deploy/server/make_certs.py issue robot "
+                           f"{config.robot} (deploy/server/README.md), and point stream.zenoh.tls at it")
+    return CheckResult(name, "PASS", f"{tls.certificate}: in date, signed by {tls.root_ca}, matches {tls.private_key}")
 
 
 CHECKS: tuple[Callable[[DoctorConfig, DoctorProbes], CheckResult], ...] = (

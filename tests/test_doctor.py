@@ -167,9 +167,9 @@ def test_a_missing_socketcan_interface_fails_with_the_ip_link_fix(tmp_path):
                         "sudo ip link set can9doctor up type can bitrate 500000", "gs_usb")
 
 
-def lio_args(port: int) -> list[str]:
+def lio_args(port: int, listen_s: float = 1.0) -> list[str]:
     return ["--camera", "none", "--imu", "none", "--lio.zenoh.listen", f"tcp/127.0.0.1:{port}",
-            "--lio.zenoh.no-multicast-scouting", "--lio-listen-s", "1.0"]
+            "--lio.zenoh.no-multicast-scouting", "--lio-listen-s", str(listen_s)]
 
 
 def test_silent_lio_odometry_fails_with_the_bridge_fix(tmp_path):
@@ -202,7 +202,9 @@ def test_lio_odometry_arriving_passes(tmp_path):
     thread = threading.Thread(target=bridge, daemon=True)
     thread.start()
     try:
-        results, _, code = doctor(lio_args(port), tmp_path)
+        # 3 s: the stand-in bridge has to find the doctor's session first, which a loaded machine
+        # can take more than the 1 s of the silent case to do (it failed once so under load)
+        results, _, code = doctor(lio_args(port, listen_s=3.0), tmp_path)
     finally:
         stop.set()
         thread.join()
@@ -276,3 +278,39 @@ def test_clocks_from_chronyc_tracking_and_unknown_without_it(tmp_path):
     result, text, code = clocks(None)
     assert result.status == "SKIP" and result.detail.startswith("offset unknown: chronyc is not installed")
     assert "fix: sudo apt install chrony" in text and code == 0
+
+
+def _make_certs():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "deploy/server/make_certs.py"
+    spec = importlib.util.spec_from_file_location("make_certs", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _tls_flags(ca, who) -> list[str]:
+    return ["--stream.enabled", "--stream.zenoh.tls.root-ca", str(ca / "ca.pem"),
+            "--stream.zenoh.tls.certificate", str(who / "cert.pem"), "--stream.zenoh.tls.private-key", str(who / "key.pem")]
+
+
+def test_the_robots_certificate_passes_and_one_from_another_ca_or_missing_fails_with_the_fix(tmp_path):
+    pytest.importorskip("cryptography")
+    certs = _make_certs()
+    certs.make_ca(tmp_path / "ca")
+    certs.issue("robot", "scout", tmp_path / "ca", tmp_path / "scout")
+    certs.make_ca(tmp_path / "other-ca")
+    certs.issue("robot", "scout", tmp_path / "other-ca", tmp_path / "impostor")
+
+    results, _, code = doctor([*NOTHING_ELSE, *_tls_flags(tmp_path / "ca", tmp_path / "scout")], tmp_path)
+    assert code == 0 and results["TLS"].status == "PASS", results["TLS"]
+    results, text, code = doctor([*NOTHING_ELSE, *_tls_flags(tmp_path / "ca", tmp_path / "impostor")], tmp_path)
+    assert_only_failure(results, "TLS", text, code, "make_certs.py issue robot scout")
+    (tmp_path / "scout" / "key.pem").unlink()
+    results, text, code = doctor([*NOTHING_ELSE, *_tls_flags(tmp_path / "ca", tmp_path / "scout")], tmp_path)
+    assert_only_failure(results, "TLS", text, code, "make_certs.py")
+    assert "key.pem" in results["TLS"].detail
+    results, _, _ = doctor(NOTHING_ELSE, tmp_path)
+    assert results["TLS"].status == "SKIP"

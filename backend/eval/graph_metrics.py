@@ -9,9 +9,11 @@ count, duplicates), here measured instead of judged:
   that object's category (the category, a synonym, or a generic name such as "table" for a
   desk: `backend.semantics.lexicon.names_category`);
 - node precision = correct / valid;
-- duplicates: valid nodes matched to an instance that another valid node is already matched to
-  (per instance, matched valid nodes - 1), whatever their captions: a fragment of an object
-  shown as a second node is a duplicate whether it is named right or not;
+- duplicates: valid nodes matched to an object of interest that another valid node is already
+  matched to (per object, matched valid nodes - 1), whatever their captions: a fragment of an
+  object shown as a second node is a duplicate whether it is named right or not. Counted over
+  objects of interest only, as mapping's duplicates are (a second wall fragment left unmarked is
+  a background-recall miss, not a duplicate), so no caption can make more duplicates than mapping left;
 - background recall: of the nodes matched to the floor, walls or ceiling, the share marked
   background;
 - edge precision: of the edges between matched nodes, the share whose relation the world
@@ -107,7 +109,7 @@ def evaluate_graph(graph: SceneGraph, objects: Sequence[MapObject], truth: Simul
         if node.is_background or node.caption == INVALID_CAPTION:
             continue
         valid += 1
-        if instance is not None:
+        if instance in interest:
             named[instance] += 1
         if instance in interest and names_category(node.caption, interest[instance].category):
             correct += 1

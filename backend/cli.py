@@ -111,28 +111,49 @@ def live_command(args: Sequence[str]) -> int:
                        description="Follow a robot's Zenoh stream (gaps backfilled from its MCAP), map frames as they "
                                    "arrive and build the scene graph at the end of the capture. --robot NAME is short "
                                    "for --source.robot NAME.")
+    import signal
+
+    from backend.live import _incompleteness
+
+    def stop(signum, frame):  # systemd and rag3dsg serve stop a run with SIGTERM: finish it as Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
     try:
         result = run_live(config)
     except TimeoutError as error:
         print(f"rag3dsg live: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"rag3dsg live: stopped; the capture received so far is kept in {config.capture} "
+              f"({config.out}/status.json: interrupted)", file=sys.stderr)
+        return 130
     stream = result.stream
     print(f"wrote {result.build.out}: graph.json ({len(result.build.graph.nodes)} nodes, {len(result.build.graph.edges)} "
           f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "
           f"messages: {stream.received_live} live, {stream.received_backfill} backfilled)")
     if not result.complete:
-        problems = [f"{stream.lost_messages} messages lost"] if stream.lost else []
-        if stream.ended_without_announcement or stream.end_message_count is None:
-            problems.append("no end-of-capture announcement")
-        elif stream.end_verified is False:
-            problems.append("what arrived does not match the agent's end (count, topics or digest)")
-        if stream.conflicts:
-            problems.append(f"{stream.conflicts} messages arrived in two different versions (another peer publishes as the robot)")
-        if stream.beyond_end:
-            problems.append(f"{stream.beyond_end} messages came after the announced end")
-        print(f"rag3dsg live: the stream was incomplete: {'; '.join(problems) or 'see stream.json'} (see stream.json; "
+        print(f"rag3dsg live: the stream was incomplete: {_incompleteness(stream)} (see stream.json; "
               "the robot's files are the record: `rag3dsg build` them)", file=sys.stderr)
         return 1
+    return 0
+
+
+def serve_command(args: Sequence[str]) -> int:
+    import signal
+    import threading
+
+    from backend.serve.config import ServeConfig
+    from backend.serve.service import Serve
+
+    config = parse_cli(ServeConfig, list(args), prog="rag3dsg serve",
+                       description="Follow every robot that announces itself over Zenoh: one live run per robot session "
+                                   "under RUNS/<robot>/<start>/, mapped as it arrives, its graph built when it ends.")
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    Serve(config, stop).run()
+    print("rag3dsg serve: stopped")
     return 0
 
 
@@ -145,7 +166,13 @@ def router_command(args: Sequence[str]) -> int:
     if 0 <= at < len(args) - 1 and args[at + 1].endswith((".json5", ".json")):
         args[at] = "--zenoh-config"
     config = parse_cli(RouterConfig, args, prog="rag3dsg router",
-                       description="Run a Zenoh router (mutual TLS, access control by certificate) from a Zenoh JSON5 file.")
+                       description="Run a Zenoh router (mutual TLS, access control by certificate) from a Zenoh JSON5 file; "
+                                   "--robots A B --backends server --operators alice generate the access control.")
+    if config.print_config:
+        from backend.router import router_zenoh_config
+
+        print(str(router_zenoh_config(config, check_files=False)))  # the files may live elsewhere
+        return 0
     run_router(config)
     print("rag3dsg router: stopped")
     return 0
@@ -230,6 +257,7 @@ COMMANDS: dict[str, tuple[Callable[[Sequence[str]], int], str]] = {
     "map": (map_command, "fuse a capture's posed RGB-D frames into 3D objects, with a Rerun recording"),
     "build": (build_command, "build a capture's scene graph (mapping, semantics, edges) into graph.json and a Rerun recording"),
     "live": (live_command, "follow a robot's Zenoh stream, map it as it arrives and build its scene graph at the end"),
+    "serve": (serve_command, "the backend as a service: follow every robot that announces itself, one live run per session"),
     "teleop": (teleop_command, "drive a robot from the keyboard or a gamepad through its command gate (one operator at a time)"),
     "router": (router_command, "run the server's Zenoh router with mutual TLS and access control (deploy/server/router.json5)"),
     "demo": (demo_command, "run the whole pipeline on a synthetic world and print a summary"),

@@ -3,7 +3,9 @@
 The file (deploy/server/router.json5) holds the TLS and access-control settings; this module
 forces router mode, lets flags override the listen endpoints and the TLS files, and checks the
 router's own TLS files with shared/tls_files.py before Zenoh opens, so a missing, expired or
-mismatched certificate is one line rather than a rustls error.
+mismatched certificate is one line rather than a rustls error. With `robots` (and `backends`,
+`operators`) named, the file's access control is replaced by rules for exactly those names
+(backend/router_acl.py); `print_config` writes the resulting Zenoh config for zenohd.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
+from backend.router_acl import access_control
 from shared.errors import ConfigError
 from shared.tls_files import TlsConfig, check_tls_files
 
@@ -28,6 +31,19 @@ class RouterConfig:
     """Listen endpoints replacing the file's, e.g. ["tls/0.0.0.0:7447"]; empty keeps the file's."""
     tls: TlsConfig = field(default_factory=TlsConfig)
     """The router's CA, certificate and key, replacing the file's paths when root_ca is set."""
+    robots: list[str] = field(default_factory=list)
+    """Robot names to admit (each may stream only under rag3dsg/<name>/); with any of robots,
+    backends, operators given, the access control is generated for them, replacing the file's."""
+    backends: list[str] = field(default_factory=list)
+    """Backend names (certificate common name backend:<name>) that may follow every robot."""
+    operators: list[str] = field(default_factory=list)
+    """Operator names (operator:<name>) that may drive the robots (put cmd_vel, query the gate)."""
+    print_config: bool = False
+    """Print the resolved Zenoh config as JSON (for `zenohd -c`) and exit instead of running."""
+
+    @property
+    def generates_acl(self) -> bool:
+        return bool(self.robots or self.backends or self.operators)
 
 
 def _tls_from_zenoh(conf) -> TlsConfig:
@@ -38,8 +54,9 @@ def _tls_from_zenoh(conf) -> TlsConfig:
                      private_key=get("listen_private_key"))
 
 
-def router_zenoh_config(config: RouterConfig):
-    """The zenoh.Config for `config`, its TLS files checked; ConfigError naming the problem otherwise."""
+def router_zenoh_config(config: RouterConfig, check_files: bool = True):
+    """The zenoh.Config for `config`, its TLS files checked (unless not `check_files`); ConfigError
+    naming the problem otherwise."""
     import zenoh
 
     path = Path(config.zenoh_config)
@@ -54,10 +71,15 @@ def router_zenoh_config(config: RouterConfig):
             conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(config.tls.root_ca))
             conf.insert_json5("transport/link/tls/listen_certificate", json.dumps(config.tls.certificate))
             conf.insert_json5("transport/link/tls/listen_private_key", json.dumps(config.tls.private_key))
+        if config.generates_acl:
+            acl = access_control(config.robots, config.backends, config.operators)
+            conf.insert_json5("access_control", json.dumps(acl))
+    except ConfigError:
+        raise
     except Exception as exc:  # zenoh raises its own ZError type
         raise ConfigError(f"invalid Zenoh router config {path}: {exc}") from None
     tls = _tls_from_zenoh(conf)
-    if tls.enabled:
+    if tls.enabled and check_files:
         check_tls_files(tls)
     return conf
 
@@ -78,7 +100,9 @@ def run_router(config: RouterConfig, stop: Optional[threading.Event] = None) -> 
     session = open_router(config)
     try:
         conf_listen = list(config.listen) or "the file's listen endpoints"
-        print(f"rag3dsg router: running ({config.zenoh_config}, {conf_listen}); Ctrl-C stops it", flush=True)
+        admits = (f"access control for robots {config.robots or 'none'}, backends {config.backends or 'none'}, "
+                  f"operators {config.operators or 'none'}" if config.generates_acl else "the file's access control")
+        print(f"rag3dsg router: running ({config.zenoh_config}, {conf_listen}, {admits}); Ctrl-C stops it", flush=True)
         waiter = stop or threading.Event()
         try:
             while not waiter.wait(0.5):

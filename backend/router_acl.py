@@ -33,7 +33,8 @@ def _robot_rules(robot: str) -> list[dict]:
         {"id": f"{robot}_serve", "permission": "allow", "flows": ["egress"],
          "messages": ["query", "put"],
          "key_exprs": [f"{own}/@backfill", f"{own}/@end", f"{own}/@teleop", f"{own}/cmd_vel"]},
-        # Its publishers send only where subscribers are declared: it must hear of the backend's.
+        # Its publishers send only where subscribers are declared: it must hear of the backend's
+        # (declared per robot, rag3dsg/<robot>/**, as ZenohLiveSource does: a rag3dsg/** one is not passed on).
         {"id": f"{robot}_subscribers", "permission": "allow", "flows": ["egress"],
          "messages": ["declare_subscriber"], "key_exprs": [f"{own}/**", f"{own}/@end"]},
         {"id": f"{robot}_replies", "permission": "allow", "flows": ["ingress"],

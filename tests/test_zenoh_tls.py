@@ -215,3 +215,72 @@ def test_router_carries_backfill_end_and_presence_on_the_robots_control_keys(pki
     finally:
         for session in (rover, scout, backend):
             session.close()
+
+
+def _without_nulls(value):
+    if isinstance(value, dict):
+        return {k: _without_nulls(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_nulls(v) for v in value]
+    return value
+
+
+def test_the_files_access_control_is_the_generated_one_for_its_names():
+    import zenoh
+
+    from backend.router_acl import access_control
+
+    in_file = json.loads(zenoh.Config.from_file(str(REPO / "deploy/server/router.json5")).get_json("access_control"))
+    assert _without_nulls(in_file) == access_control(["scout"], ["server"], ["alice"])
+    with pytest.raises(ConfigError, match="named twice"):
+        access_control(["scout", "scout"], [], [])
+    with pytest.raises(ConfigError, match="':'"):
+        access_control([], ["a:b"], [])
+
+
+@pytest.fixture(scope="module")
+def two_robot_router(pki):
+    endpoint = f"tls/localhost:{_free_port()}"
+    session = open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"), listen=[endpoint],
+                                       tls=_tls(pki, "router-main"), robots=["scout", "rover"], backends=["server"],
+                                       operators=["alice"]))
+    yield endpoint
+    session.close()
+
+
+def test_generated_access_control_keeps_each_robot_to_its_own_keys(pki, two_robot_router):
+    backend = _client(two_robot_router, _tls(pki, "backend-server"))
+    scout = _client(two_robot_router, _tls(pki, "robot-scout"))
+    rover = _client(two_robot_router, _tls(pki, "robot-rover"))
+    operator = _client(two_robot_router, _tls(pki, "operator-alice"))
+    try:
+        data = _Inbox(backend, "rag3dsg/rover/**")  # per robot, as ZenohLiveSource subscribes
+        scout_data = _Inbox(backend, "rag3dsg/scout/**")
+        rover_commands = _Inbox(rover, "rag3dsg/rover/cmd_vel")
+        # A declared publisher sends only once it hears of a subscriber: the robot must be told of the backend's.
+        publisher = rover.declare_publisher("rag3dsg/rover/imu/data")
+        assert wait_for(lambda: publisher.matching_status.matching), "the robot never learnt of the backend's subscriber"
+        rover.put("rag3dsg/scout/imu/data", b"rover-as-scout")
+        scout.put("rag3dsg/rover/imu/data", b"scout-as-rover")
+        publisher.put(b"rover-own")
+        scout.put("rag3dsg/scout/imu/data", b"scout-own")
+        seen = {p for _, p in data.wait_for(b"rover-own")} | {p for _, p in scout_data.wait_for(b"scout-own")}
+        assert not {b"rover-as-scout", b"scout-as-rover"} & seen
+        backend.put("rag3dsg/rover/cmd_vel", b"backend-drives")
+        scout.put("rag3dsg/rover/cmd_vel", b"scout-drives-rover")
+        operator.put("rag3dsg/rover/cmd_vel", b"operator-drives")
+        got = {p for _, p in rover_commands.wait_for(b"operator-drives")}
+        assert not {b"backend-drives", b"scout-drives-rover"} & got
+        publisher.undeclare()
+    finally:
+        for session in (operator, rover, scout, backend):
+            session.close()
+
+
+def wait_for(condition, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False

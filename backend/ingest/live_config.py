@@ -48,6 +48,13 @@ class LiveSourceConfig:
     """Without an end announcement, end the stream once the robot has been gone and silent this long, seconds."""
     start_timeout_s: float = 0.0
     """Raise TimeoutError when nothing arrives from the robot within this many seconds; 0 = wait forever."""
+    superseded_after_s: float = 10.0
+    """When another capture of the robot keeps arriving and nothing of this one has for this long,
+    the agent was restarted: what is missing now is only on the robot's disk, so it is given up
+    (reported) and the stream ends, seconds."""
+    ignore_captures: list[str] = field(default_factory=list)
+    """Capture ids (hex, as stream.json's `capture` gives them) never to follow: captures already received
+    (rag3dsg serve passes those it has, so a lingering agent's finished capture is not taken again)."""
     key_file: str = ""
     """The robot's stream key (the agent's stream.key_file): only messages and ends tagged with it
     are accepted. Empty: nothing can be authenticated, so a peer that injects messages is only
@@ -60,9 +67,15 @@ class LiveSourceConfig:
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{owner}.{name} must be >= 0 seconds, got {getattr(self, name)!r}")
         for name in ("backfill_query_timeout_s", "backfill_retry_max_s", "gap_give_up_s", "end_query_interval_s",
-                     "end_of_stream_timeout_s"):
+                     "end_of_stream_timeout_s", "superseded_after_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{owner}.{name} must be > 0 seconds, got {getattr(self, name)!r}")
+        for text in self.ignore_captures:
+            try:
+                if not 0 <= int(str(text), 16) < 2**64:
+                    raise ValueError
+            except ValueError:
+                raise ConfigError(f"{owner}.ignore_captures: {text!r} is not a 64-bit capture id in hex") from None
         for name in ("max_buffer_bytes", "backfill_batch_messages"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -115,6 +128,10 @@ class LiveSourceStats:
     """The capture being followed: the id its first message or end carried."""
     other_capture: int = 0
     """Messages and ends of another capture of the robot (a restarted agent), ignored."""
+    ignored_capture: int = 0
+    """Messages and ends of a capture in LiveSourceConfig.ignore_captures, ignored."""
+    superseded_by: int | None = None
+    """The capture id of the robot's next capture, when the stream ended because the agent restarted."""
     unauthenticated: int = 0
     """Messages and ends whose tag did not verify with the stream key (forged, or another key), ignored."""
     conflicts: int = 0

@@ -72,6 +72,9 @@ class ZenohLiveSource(MessageSource):
         self._buffer_bytes = 0
         self._next_seq: int | None = 0 if config.from_start else None
         self._capture_id: int | None = None
+        self._ignored = {int(str(text), 16) for text in config.ignore_captures}
+        self._other_capture_at = 0.0  # when a message of another capture last arrived
+        self._other_capture_id: int | None = None
         self._key = load_stream_key(config.key_file) if config.key_file else None
         self._end: CaptureEnd | None = None
         self._check = CaptureCheck()
@@ -235,11 +238,15 @@ class ZenohLiveSource(MessageSource):
         """Follow the first capture seen; a restarted agent's new capture (its sequence numbers
         start again at 0) must never be mixed into it."""
         with self._cond:
+            if capture_id in self._ignored:
+                self._stats.ignored_capture += 1
+                return False
             if self._capture_id is None:
                 self._capture_id = self._stats.capture_id = capture_id
             if capture_id == self._capture_id:
                 return True
             self._stats.other_capture += 1
+            self._other_capture_at, self._other_capture_id = time.monotonic(), capture_id
             first = self._stats.other_capture == 1
         if first:
             log.error("robot %s started another capture (id %016x) while capture %016x was followed; its messages "
@@ -399,11 +406,22 @@ class ZenohLiveSource(MessageSource):
             self._cond.notify_all()
             return None
         quiet_since = max(self._last_sample, self._last_presence_change, self._started_at)
-        if (stats.end_message_count is None and not stats.robot_present and self._last_sample > 0
+        received = self._last_sample > 0 or stats.received_backfill > 0  # a capture only backfilled counts too
+        if (stats.end_message_count is None and not stats.robot_present and received
                 and now - quiet_since > config.end_of_stream_timeout_s):
             self._give_up(self._gaps, f"robot {config.robot} gone for {config.end_of_stream_timeout_s} s")
             stats.ended_without_announcement = True
             log.error("robot %s: stream ended without an end-of-capture announcement", config.robot)
+            self._cond.notify_all()
+            return None
+        if (stats.end_message_count is None and self._capture_id is not None and now - self._other_capture_at < 1.0
+                and now - max(self._last_sample, self._started_at) > config.superseded_after_s):
+            stats.superseded_by = self._other_capture_id
+            self._give_up(self._gaps, f"the agent restarted (capture {self._other_capture_id:016x}): the rest of "
+                                      "this capture is only in the robot's files")
+            stats.ended_without_announcement = True
+            log.error("robot %s: capture %016x ended without an announcement: the agent started capture %016x",
+                      config.robot, self._capture_id, self._other_capture_id)
             self._cond.notify_all()
             return None
         if stats.robot_present:

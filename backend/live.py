@@ -9,13 +9,18 @@
 
 Since the kept capture holds exactly the received messages, `rag3dsg build RUN/capture` with
 the same config rebuilds the same graph offline. RUN/stream.json says what the stream did
-(messages received live and by backfill, gaps, anything given up).
+(messages received live and by backfill, gaps, anything given up). RUN/status.json says what the
+run is doing, rewritten whole about once a second (`state`: receiving, building, then complete,
+incomplete, failed or interrupted), for `rag3dsg serve` and anyone watching. SIGTERM stops the
+run as Ctrl-C does: the received capture is closed and kept, and the state is `interrupted`.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import logging
+import os
 import shutil
 import sys
 import threading
@@ -29,6 +34,7 @@ from backend.ingest.live_source import LiveSourceConfig, LiveSourceStats, ZenohL
 from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
+from shared.atomic_file import atomic_path
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.progress import describe, is_terminal
 from shared.errors import ConfigError
@@ -118,8 +124,9 @@ class _Progress:
     pipe_every_s = 10.0
 
     def __init__(self, source: ZenohLiveSource, every_s: float, out=None, interactive: bool | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, status: Path | None = None) -> None:
         self.source, self.every_s = source, every_s
+        self.status = status
         self.out = out if out is not None else sys.stderr
         self.interactive = is_terminal(self.out) if interactive is None else interactive
         self.clock = clock
@@ -133,7 +140,7 @@ class _Progress:
         self._thread = threading.Thread(target=self._run, name="live-progress", daemon=True)
 
     def __enter__(self) -> _Progress:
-        if self.every_s > 0:
+        if self.every_s > 0 or self.status is not None:
             self._thread.start()
         return self
 
@@ -141,15 +148,16 @@ class _Progress:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-            self.show(final=True)
+            if self.every_s > 0:
+                self.show(final=True)
 
     def on_stage(self, stage: str, done: int, total: int) -> None:
         if stage == "mapping":
             self.frames = done
         changed = stage != self.stage
         self.stage, self.stage_text = stage, describe(stage, done, total)
-        if changed and self.every_s > 0:
-            self.show()
+        if changed:
+            self.tick()
 
     def line(self) -> str:
         s = self.source.snapshot()
@@ -158,6 +166,32 @@ class _Progress:
         return (f"{self.stage_text} | messages {s.delivered}/{end} (live {s.received_live}, backfilled "
                 f"{s.received_backfill}) | frames mapped {self.frames} | gaps pending {s.pending} msgs, lost "
                 f"{s.lost_messages} | robot {self.source.config.robot} {'present' if s.robot_present else 'away'}")
+
+    def tick(self) -> None:
+        self.write_status()
+        if self.every_s > 0:
+            self.show()
+
+    def write_status(self, state: str | None = None, problem: str = "") -> None:
+        """RUN/status.json now: the state (receiving, building; or the final one given), the stage
+        and the stream's counters. Written whole (a reader never sees half a file)."""
+        if self.status is None or not self.status.parent.is_dir():
+            return
+        s = self.source.snapshot()
+        with self._lock:
+            stage, stage_text = self.stage, self.stage_text
+        state = state or ("receiving" if stage in ("", "mapping") else "building")
+        record = {"state": state, "robot": self.source.config.robot, "stage": stage_text, "problem": problem,
+                  "updated": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "pid": os.getpid(),
+                  "capture": None if s.capture_id is None else f"{s.capture_id:016x}",
+                  "robot_present": s.robot_present, "delivered": s.delivered, "end_message_count": s.end_message_count,
+                  "pending": s.pending, "lost_messages": s.lost_messages, "frames_mapped": self.frames,
+                  "superseded_by": None if s.superseded_by is None else f"{s.superseded_by:016x}"}
+        try:
+            with atomic_path(self.status) as tmp:
+                tmp.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+        except OSError as error:  # a full disk must not stop the run; the capture matters more
+            log.warning("could not write %s: %s", self.status, error)
 
     def show(self, final: bool = False) -> None:
         """Rewrite the terminal's line, or write a line to a pipe if the stage changed or one is due."""
@@ -178,8 +212,24 @@ class _Progress:
                 self._printed, self._printed_at = (self.stage, line), now
 
     def _run(self) -> None:
-        while not self._stop.wait(self.every_s):
-            self.show()
+        while not self._stop.wait(self.every_s if self.every_s > 0 else 1.0):
+            self.tick()
+
+
+def _incompleteness(stream: LiveSourceStats) -> str:
+    """Why the received capture is not the agent's, in one line."""
+    problems = [f"{stream.lost_messages} messages lost"] if stream.lost else []
+    if stream.superseded_by is not None:
+        problems.append(f"the agent restarted (capture {stream.superseded_by:016x}) before this capture ended")
+    elif stream.ended_without_announcement or stream.end_message_count is None:
+        problems.append("no end-of-capture announcement (the robot went away)")
+    elif stream.end_verified is False:
+        problems.append("what arrived does not match the agent's end (count, topics or digest)")
+    if stream.conflicts:
+        problems.append(f"{stream.conflicts} messages arrived in two different versions (another peer publishes as the robot)")
+    if stream.beyond_end:
+        problems.append(f"{stream.beyond_end} messages came after the announced end")
+    return "; ".join(problems) or "see stream.json"
 
 
 def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | None = None) -> LiveResult:
@@ -201,32 +251,42 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
     if config.world is not None:
         shutil.copyfile(config.world, capture / "world.json")  # build_map finds the world beside the capture
     kept = _Keep(source, recorder)
-    display = _Progress(source, config.progress_every_s)
+    display = _Progress(source, config.progress_every_s, status=out / "status.json")
 
     def on_stage(stage: str, done: int, total: int) -> None:
         display.on_stage(stage, done, total)
         if progress is not None:
             progress(stage, done, total)
 
+    final, problem = "failed", "the build raised an error (see the log)"
     try:
         with display:
             result = build_graph(config, on_stage, reader=CaptureReader(kept, config.ingest), into=out)
+        final, problem = "complete", ""
+    except KeyboardInterrupt:
+        final, problem = "interrupted", "stopped (Ctrl-C or SIGTERM) before the graph was built; the capture so far is kept"
+        raise
+    except BaseException as error:
+        problem = f"{type(error).__name__}: {error}"
+        raise
     finally:
         source.close()
         recorder.close()
-    stream = source.snapshot()
-    summary = {"robot": config.source.robot, "complete": stream.complete,
-               "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
-               "skipped_low_disk": recorder.stats().skipped_low_disk, "kept_stopped": recorder.stopped_reason,
-               **asdict(stream)}
-    (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        stream = source.snapshot()
+        summary = {"robot": config.source.robot, "complete": stream.complete and final == "complete",
+                   "capture": None if stream.capture_id is None else f"{stream.capture_id:016x}",
+                   "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
+                   "skipped_low_disk": recorder.stats().skipped_low_disk, "kept_stopped": recorder.stopped_reason,
+                   **asdict(stream)}
+        (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+        if final == "complete" and not stream.complete:
+            final, problem = "incomplete", _incompleteness(stream)
+        display.write_status(final, problem)
     if stream.lost:
         log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,
                   out / "stream.json")
     if not stream.complete:
-        log.error("robot %s: the run is not the complete capture (lost %d, conflicts %d, past the end %d, end %s); "
-                  "the agent's files are the record (see %s)", config.source.robot, stream.lost_messages, stream.conflicts,
-                  stream.beyond_end, {True: "verified", False: "not matched", None: "not received"}[stream.end_verified],
-                  out / "stream.json")
+        log.error("robot %s: the run is not the complete capture (%s); the agent's files are the record (see %s)",
+                  config.source.robot, problem, out / "stream.json")
     return LiveResult(result, stream, capture, kept.written)
 

@@ -1,0 +1,142 @@
+"""`rag3dsg serve` end to end on loopback, no doubles: a Zenoh router with mutual TLS and the
+access control generated for two robots (backend/router.py, deploy/server/router.json5), two
+real edge agents (processes) replaying a synthetic capture in real time, each with its own
+certificate and stream key, and one service following both (each run a `rag3dsg live` process).
+
+Must-shows of the deployment issue: a robot with a valid certificate streams to the service and
+its graph is built, loss-free (its kept capture equals the agent's file); robot A's certificate
+cannot put on robot B's keys (B's run sees nothing of it); a client without a certificate cannot
+connect; killing robot A mid-run leaves B's run untouched and A's capture kept and marked incomplete.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("zenoh")
+pytest.importorskip("cryptography")
+
+from backend.ingest.sources import McapSource  # noqa: E402
+from backend.pipeline import BuildConfig  # noqa: E402
+from backend.router import RouterConfig, open_router  # noqa: E402
+from backend.serve.config import ServeConfig  # noqa: E402
+from backend.serve.service import Serve  # noqa: E402
+from shared.sim.pipeline import SimConfig, run_sim  # noqa: E402
+from shared.stream import StreamAttachment  # noqa: E402
+from shared.zenoh_session import ZenohConfig, open_session  # noqa: E402
+from tests.pki_util import REPO, make_pki, tls, tls_flags  # noqa: E402
+from tests.sim_util import simulated_build  # noqa: E402
+from tests.zenoh_util import free_tcp_port, wait_until  # noqa: E402
+
+ROBOTS = ("alpha", "beta")
+
+
+def messages(capture: Path) -> list[tuple[int, str, int, bytes]]:
+    with McapSource(capture) as source:
+        return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
+
+
+def client(endpoint: str, pki: Path | None, who: str = "") -> ZenohConfig:
+    from shared.tls_files import TlsConfig
+
+    return ZenohConfig(mode="client", connect=[endpoint], multicast_scouting=False,
+                       tls=tls(pki, who) if pki is not None else TlsConfig())
+
+
+def start_agent(robot: str, sim: Path, out: Path, endpoint: str, pki: Path, keys: Path) -> subprocess.Popen:
+    command = [sys.executable, "-m", "edge_agent.cli", "run", "--robot", robot, "--sim.replay", str(sim),
+               "--sim.realtime", "--out", str(out), "--health.no-console", "--stream.enabled",
+               "--stream.zenoh.mode", "client", "--stream.zenoh.connect", endpoint,
+               "--stream.zenoh.no-multicast-scouting", *tls_flags("stream.zenoh", pki, f"robot-{robot}"),
+               "--stream.key-file", str(keys / f"{robot}.key"), "--stream.backfill.linger-s", "20"]
+    log = open(out.parent / f"{robot}-agent.log", "w")
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+
+
+def run_status(runs: Path, robot: str) -> dict:
+    found = sorted((runs / robot).glob("*/status.json"))
+    return json.loads(found[-1].read_text()) if found else {}
+
+
+@pytest.mark.slow
+def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
+    run_sim(SimConfig(scene="office", seed=7, seconds=10.0, out=tmp_path / "sim"))
+    pki = make_pki(tmp_path / "pki", [("router", "main"), ("backend", "server"), ("operator", "alice"),
+                                      *(("robot", r) for r in ROBOTS)])
+    keys = tmp_path / "keys"
+    keys.mkdir()
+    for robot in ROBOTS:
+        (keys / f"{robot}.key").write_text(secrets.token_hex(32))
+        (keys / f"{robot}.key").chmod(0o600)
+    endpoint = f"tls/localhost:{free_tcp_port()}"
+    router = open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"), listen=[endpoint],
+                                      tls=tls(pki, "router-main"), robots=list(ROBOTS), backends=["server"],
+                                      operators=["alice"]))
+    config = ServeConfig(runs=tmp_path / "runs", robots=list(ROBOTS), key_dir=keys, require_keys=True,
+                         build=simulated_build(BuildConfig(), frame_stride=5), world=tmp_path / "sim/world.json",
+                         progress_every_s=5.0)
+    config.source.zenoh = client(endpoint, pki, "backend-server")
+    config.source.end_of_stream_timeout_s = 4.0
+    stop, said = threading.Event(), io.StringIO()
+    service = threading.Thread(target=Serve(config, stop, out=said).run, daemon=True)
+    service.start()
+    agents: dict[str, subprocess.Popen] = {}
+    try:
+        # No certificate: the router's TLS handshake refuses the session.
+        with pytest.raises(Exception, match="Unable to connect"):
+            open_session(client(endpoint, None)).close()
+        time.sleep(1.0)
+        agents = {r: start_agent(r, tmp_path / "sim", tmp_path / f"robot-{r}", endpoint, pki, keys) for r in ROBOTS}
+        assert wait_until(lambda: run_status(config.runs, "alpha").get("delivered", 0) > 300, 60), said.getvalue()
+        # Robot alpha's certificate tries to speak for beta (data and its end of capture): the router drops it.
+        alpha = open_session(client(endpoint, pki, "robot-alpha"))
+        forged = StreamAttachment(seq=3, log_time_ns=1, capture_id=42).to_bytes()
+        alpha.put("rag3dsg/beta/imu/data", b"\x00\x01\x00\x00forged", attachment=forged)
+        alpha.put("rag3dsg/beta/@end", b"forged end")
+        alpha.close()
+        agents["alpha"].send_signal(signal.SIGKILL)  # mid-run: no end of capture, no goodbye
+        assert agents["beta"].wait(120) == 0
+        assert wait_until(lambda: len(json.loads((config.runs / "serve.json").read_text())["finished"]) >= 2, 240), \
+            said.getvalue()
+    finally:
+        stop.set()
+        service.join(120)
+        for agent in agents.values():
+            if agent.poll() is None:
+                agent.kill()
+        router.close()
+    assert not service.is_alive()
+
+    beta = run_status(config.runs, "beta")
+    assert beta["state"] == "complete", said.getvalue()
+    beta_run = next((config.runs / "beta").iterdir())
+    stream = json.loads((beta_run / "stream.json").read_text())
+    assert stream["complete"] and stream["lost"] == []
+    assert stream["unauthenticated"] == stream["other_capture"] == stream["bad_samples"] == stream["conflicts"] == 0
+    assert messages(beta_run / "capture") == messages(tmp_path / "robot-beta/capture")
+    assert json.loads((beta_run / "graph.json").read_text())["nodes"]
+
+    alpha_status = run_status(config.runs, "alpha")
+    assert alpha_status["state"] == "incomplete" and "went away" in alpha_status["problem"]
+    alpha_run = next((config.runs / "alpha").iterdir())
+    kept = messages(alpha_run / "capture")
+    # The killed agent's own file lacks its summary; its complete chunks are what recover keeps.
+    from shared.capture.recover import recover
+
+    recover(tmp_path / "robot-alpha/capture", None, tmp_path / "alpha-recovered")
+    on_robot = messages(tmp_path / "alpha-recovered/capture")
+    common = min(len(kept), len(on_robot))
+    assert len(kept) > 300 and common > 0 and kept[:common] == on_robot[:common]
+    assert (alpha_run / "live.log").read_text()
+    assert "robot alpha: run" in said.getvalue() and "incomplete" in said.getvalue()

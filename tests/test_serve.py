@@ -54,19 +54,29 @@ def client(endpoint: str, pki: Path | None, who: str = "") -> ZenohConfig:
                        tls=tls(pki, who) if pki is not None else TlsConfig())
 
 
-def start_agent(robot: str, sim: Path, out: Path, endpoint: str, pki: Path, keys: Path) -> subprocess.Popen:
+def start_agent(robot: str, sim: Path, out: Path, endpoint: str, pki: Path, keys: Path, log_name: str = "") -> subprocess.Popen:
     command = [sys.executable, "-m", "edge_agent.cli", "run", "--robot", robot, "--sim.replay", str(sim),
                "--sim.realtime", "--out", str(out), "--health.no-console", "--stream.enabled",
                "--stream.zenoh.mode", "client", "--stream.zenoh.connect", endpoint,
                "--stream.zenoh.no-multicast-scouting", *tls_flags("stream.zenoh", pki, f"robot-{robot}"),
                "--stream.key-file", str(keys / f"{robot}.key"), "--stream.backfill.linger-s", "20"]
-    log = open(out.parent / f"{robot}-agent.log", "w")
+    log = open(out.parent / f"{log_name or robot}-agent.log", "w")
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
 
 
-def run_status(runs: Path, robot: str) -> dict:
+def run_status(runs: Path, robot: str, index: int = -1) -> dict:
     found = sorted((runs / robot).glob("*/status.json"))
-    return json.loads(found[-1].read_text()) if found else {}
+    try:
+        return json.loads(found[index].read_text())
+    except (IndexError, ValueError):
+        return {}
+
+
+def finished(runs: Path) -> list[dict]:
+    try:
+        return json.loads((runs / "serve.json").read_text())["finished"]
+    except (OSError, ValueError, KeyError):
+        return []
 
 
 @pytest.mark.slow
@@ -107,8 +117,7 @@ def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
         alpha.close()
         agents["alpha"].send_signal(signal.SIGKILL)  # mid-run: no end of capture, no goodbye
         assert agents["beta"].wait(120) == 0
-        assert wait_until(lambda: len(json.loads((config.runs / "serve.json").read_text())["finished"]) >= 2, 240), \
-            said.getvalue()
+        assert wait_until(lambda: len(finished(config.runs)) >= 2, 240), said.getvalue()
     finally:
         stop.set()
         service.join(120)
@@ -140,3 +149,75 @@ def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
     assert len(kept) > 300 and common > 0 and kept[:common] == on_robot[:common]
     assert (alpha_run / "live.log").read_text()
     assert "robot alpha: run" in said.getvalue() and "incomplete" in said.getvalue()
+
+
+@pytest.mark.slow
+def test_a_robot_away_too_long_is_marked_then_received_whole_when_it_returns_and_stop_interrupts(tmp_path):
+    """The robot's link (a cuttable TCP forwarder) goes down for longer than the service waits:
+    the first run ends incomplete, the robot comes back with the same capture, a second run gets
+    every message by backfill and completes, and the first run points at it. Then the agent is
+    started again, killed and restarted at once (a new capture under the same name): that run
+    ends superseded and the service follows the new capture; stopped mid-run, that last run is
+    interrupted, its capture kept."""
+    from tests.tcp_link import CuttableLink
+
+    run_sim(SimConfig(scene="office", seed=7, seconds=10.0, out=tmp_path / "sim"))
+    pki = make_pki(tmp_path / "pki", [("router", "main"), ("backend", "server"), ("robot", "alpha")])
+    keys = tmp_path / "keys"
+    keys.mkdir()
+    (keys / "alpha.key").write_text(secrets.token_hex(32))
+    (keys / "alpha.key").chmod(0o600)
+    port = free_tcp_port()
+    router = open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"),
+                                      listen=[f"tls/localhost:{port}"], tls=tls(pki, "router-main"),
+                                      robots=["alpha"], backends=["server"]))
+    link = CuttableLink(port)
+    config = ServeConfig(runs=tmp_path / "runs", key_dir=keys, build=simulated_build(BuildConfig(), frame_stride=5),
+                         world=tmp_path / "sim/world.json", progress_every_s=5.0, stop_timeout_s=60.0)
+    config.source.zenoh = client(f"tls/localhost:{port}", pki, "backend-server")
+    config.source.end_of_stream_timeout_s = 3.0
+    config.source.superseded_after_s = 3.0
+    stop, said = threading.Event(), io.StringIO()
+    service = threading.Thread(target=Serve(config, stop, out=said).run, daemon=True)
+    service.start()
+    agents: list[subprocess.Popen] = []
+    try:
+        time.sleep(1.0)
+        agents.append(start_agent("alpha", tmp_path / "sim", tmp_path / "robot-1", f"tls/localhost:{link.port}", pki,
+                                  keys, "first"))
+        assert wait_until(lambda: run_status(config.runs, "alpha").get("delivered", 0) > 200, 60), said.getvalue()
+        link.cut()
+        assert wait_until(lambda: len(finished(config.runs)) >= 1, 60), said.getvalue()
+        link.restore()  # the agent's session reconnects; the capture is still recording (or lingering)
+        assert agents[0].wait(120) == 0
+        assert wait_until(lambda: len(finished(config.runs)) >= 2, 180), said.getvalue()
+        # The agent crashes and its unit restarts it at once, under the same name: a new capture.
+        agents.append(start_agent("alpha", tmp_path / "sim", tmp_path / "robot-2", f"tls/localhost:{port}", pki,
+                                  keys, "second"))
+        assert wait_until(lambda: run_status(config.runs, "alpha", 2).get("delivered", 0) > 100, 60), said.getvalue()
+        agents[1].kill()
+        agents.append(start_agent("alpha", tmp_path / "sim", tmp_path / "robot-3", f"tls/localhost:{port}", pki,
+                                  keys, "third"))
+        assert wait_until(lambda: run_status(config.runs, "alpha", 3).get("delivered", 0) > 100, 90), said.getvalue()
+    finally:
+        stop.set()
+        service.join(120)
+        for agent in agents:
+            if agent.poll() is None:
+                agent.kill()
+        link.close()
+        router.close()
+    assert not service.is_alive()
+    runs = sorted(p for p in (config.runs / "alpha").iterdir())
+    assert len(runs) == 4, said.getvalue()
+    first, second, third, fourth = (json.loads((r / "status.json").read_text()) for r in runs)
+    assert first["state"] == "incomplete" and first["continued_in"] == str(runs[1])
+    assert second["state"] == "complete" and second["capture"] == first["capture"]
+    assert messages(runs[1] / "capture") == messages(tmp_path / "robot-1/capture")
+    stream = json.loads((runs[1] / "stream.json").read_text())
+    assert stream["received_backfill"] > 0 and stream["complete"]
+    assert third["state"] == "incomplete" and "agent restarted" in third["problem"]
+    assert third["superseded_by"] == fourth["capture"] != third["capture"]
+    assert fourth["state"] == "interrupted"
+    assert len(messages(runs[3] / "capture")) > 100  # closed properly on SIGTERM: readable as it is
+    assert json.loads((config.runs / "serve.json").read_text())["running"] is False

@@ -21,6 +21,8 @@ do_install=1
 do_systemctl=1
 user="rag3dsg"
 captures="/data/captures"
+robot=""
+router=""
 
 usage() {
     sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'
@@ -32,6 +34,8 @@ options:
   --venv DIR            the venv (default: $venv)
   --ch110-usb-id V:P    the CH110's USB-serial ids (default: $ch110_usb_id, CP2104; CH340: 1a86:7523)
   --ch110-serial S      the adapter's USB serial (udevadm info -a -n /dev/ttyUSB0 | grep serial)
+  --robot NAME          the robot's name (its certificate's); with --router, agent.yaml streams through the router
+  --router HOST:PORT    the server's Zenoh router (TLS, the robot's certificate in /etc/rag3dsg/certs/)
   --no-install          skip apt-get and pip
   --no-systemctl        skip useradd, udevadm, modprobe and systemctl
 EOF
@@ -47,6 +51,8 @@ while [ $# -gt 0 ]; do
         --venv) [ $# -ge 2 ] || die "--venv needs a directory"; venv="$2"; shift ;;
         --ch110-usb-id) [ $# -ge 2 ] || die "--ch110-usb-id needs VENDOR:PRODUCT"; ch110_usb_id="$2"; shift ;;
         --ch110-serial) [ $# -ge 2 ] || die "--ch110-serial needs the serial"; ch110_serial="$2"; shift ;;
+        --robot) [ $# -ge 2 ] || die "--robot needs a name"; robot="$2"; shift ;;
+        --router) [ $# -ge 2 ] || die "--router needs HOST:PORT"; router="$2"; shift ;;
         --no-install) do_install=0 ;;
         --no-systemctl) do_systemctl=0 ;;
         -h|--help) usage; exit 0 ;;
@@ -58,6 +64,9 @@ done
 [[ "$ch110_usb_id" =~ ^[0-9a-f]{4}:[0-9a-f]{4}$ ]] || die "--ch110-usb-id '$ch110_usb_id' is not VENDOR:PRODUCT in 4-digit lowercase hex"
 [[ "$ch110_serial" =~ ^[A-Za-z0-9_.-]*$ ]] || die "--ch110-serial '$ch110_serial' has characters a USB serial does not"
 [ -z "$root" ] || [ -d "$root" ] || [ "$dry_run" = 1 ] || die "--root '$root' is not a directory"
+{ [ -z "$robot" ] && [ -z "$router" ]; } || { [ -n "$robot" ] && [ -n "$router" ]; } || die "give --robot and --router together"
+[ -z "$robot" ] || [[ "$robot" =~ ^[a-z0-9][a-z0-9_-]{0,62}$ ]] || die "--robot '$robot': lowercase letters, digits, '_', '-'"
+[ -z "$router" ] || [[ "$router" =~ ^[A-Za-z0-9.-]+:[0-9]{1,5}$ ]] || die "--router '$router' is not HOST:PORT"
 
 # Run a command, or only print it under --dry-run.
 run() {
@@ -115,7 +124,16 @@ fi
 make_dir /etc/rag3dsg
 make_dir /var/lib/rag3dsg
 make_dir "$captures"
+make_dir /etc/rag3dsg/certs
 put_once "$here/agent.yaml" /etc/rag3dsg/agent.yaml 0644
+if [ -n "$robot" ]; then
+    # The robot's name and its stream through the router (TLS with /etc/rag3dsg/certs/); other lines kept.
+    if [ "$dry_run" = 1 ] && [ ! -e "$root/etc/rag3dsg/agent.yaml" ]; then
+        echo "+ python3 $here/configure_agent.py $root/etc/rag3dsg/agent.yaml --robot $robot --router $router"
+    else
+        run python3 "$here/configure_agent.py" "$root/etc/rag3dsg/agent.yaml" --robot "$robot" --router "$router"
+    fi
+fi
 if [ -e "$root/etc/rag3dsg/stream.key" ]; then echo "= $root/etc/rag3dsg/stream.key (exists, kept)"; else
     # One key per robot; copy the same file to the server (deploy/README.md, "The stream key").
     # 32 random bytes as 64 hex digits, as `python -c "import secrets; print(secrets.token_hex(32))"`.

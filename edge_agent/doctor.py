@@ -361,8 +361,31 @@ def check_tls(config: DoctorConfig, probes: DoctorProbes) -> CheckResult:
     return CheckResult(name, "PASS", f"{tls.certificate}: in date, signed by {tls.root_ca}, matches {tls.private_key}")
 
 
+def check_stream_key(config: DoctorConfig, probes: DoctorProbes) -> CheckResult:
+    """The stream key the agent signs with (stream.key_file): readable, long enough, private;
+    `edge-agent run` refuses to start without it once it is configured."""
+    name = "stream key"
+    path = config.stream.key_file
+    if not config.stream.enabled:
+        return CheckResult(name, "SKIP", "streaming is off (stream.enabled)", required=False)
+    fix = ("make one on the robot and copy the same file to the server's key_dir as <robot>.key: "
+           f"python -c \"import secrets; print(secrets.token_hex(32))\" > {path or '/etc/rag3dsg/stream.key'}; "
+           "chmod 600 it (deploy/README.md)")
+    if not path:
+        return CheckResult(name, "FAIL", "stream.key_file is not set: the stream is unsigned, so the server cannot "
+                                         "tell the robot from anyone else the router admits", fix, required=False)
+    from shared.stream import load_stream_key
+
+    try:
+        load_stream_key(path)
+    except (OSError, ValueError) as error:
+        return CheckResult(name, "FAIL", str(error), fix)
+    return CheckResult(name, "PASS", f"{path}: readable; the server's key_dir needs the same file as {config.robot}.key")
+
+
 CHECKS: tuple[Callable[[DoctorConfig, DoctorProbes], CheckResult], ...] = (
     check_camera, check_imu, check_base, check_lio, check_clocks, check_disk, check_zenoh_router, check_tls,
+    check_stream_key,
 )
 """The checklist, in the order it prints."""
 

@@ -314,3 +314,21 @@ def test_the_robots_certificate_passes_and_one_from_another_ca_or_missing_fails_
     assert "key.pem" in results["TLS"].detail
     results, _, _ = doctor(NOTHING_ELSE, tmp_path)
     assert results["TLS"].status == "SKIP"
+
+
+def test_the_stream_key_is_checked_when_streaming(tmp_path):
+    streaming = [*NOTHING_ELSE, "--stream.enabled"]  # peer mode, no router to check
+    results, text, code = doctor([*streaming, "--stream.key-file", str(tmp_path / "none.key")], tmp_path)
+    assert_only_failure(results, "stream key", text, code, "secrets.token_hex(32)", "chmod 600")
+    assert "cannot be read" in results["stream key"].detail
+    (tmp_path / "short.key").write_text("abcd")
+    results, text, code = doctor([*streaming, "--stream.key-file", str(tmp_path / "short.key")], tmp_path)
+    assert_only_failure(results, "stream key", text, code, "secrets.token_hex(32)")
+    (tmp_path / "good.key").write_text("ab" * 32)
+    (tmp_path / "good.key").chmod(0o600)
+    results, _, code = doctor([*streaming, "--stream.key-file", str(tmp_path / "good.key")], tmp_path)
+    assert code == 0 and results["stream key"].status == "PASS" and "scout.key" in results["stream key"].detail
+    results, _, code = doctor([*streaming, "--stream.key-file", ""], tmp_path)  # unsigned: warned, not required
+    assert code == 0 and results["stream key"].status == "FAIL" and not results["stream key"].required
+    results, _, _ = doctor(NOTHING_ELSE, tmp_path)
+    assert results["stream key"].status == "SKIP"

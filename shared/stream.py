@@ -93,7 +93,7 @@ def load_stream_key(path: str | Path) -> bytes:
     if len(key) < MIN_KEY_BYTES:
         raise InputError(f"stream key {path} holds {len(key)} bytes; it needs at least {MIN_KEY_BYTES} random bytes "
                          "(e.g. the output of `python -c \"import secrets; print(secrets.token_hex(32))\"`)")
-    if hasattr(os, "getuid") and path.stat().st_mode & 0o077:
+    if hasattr(os, "getuid") and path.stat().st_mode & 0o007:  # the service group (rag3dsg) may read it
         log.warning("stream key %s can be read by other users (mode %o): chmod 600 it", path, path.stat().st_mode & 0o777)
     return key
 

@@ -185,3 +185,56 @@ def _rooted_copy(path: Path, root: Path) -> Path:
     copy = path.with_name(f"rooted-{path.name}")
     copy.write_text(rooted(path.read_text(), root))
     return copy
+
+
+def walkthrough_commands() -> list[str]:
+    """The command lines of deploy/README.md's walkthrough (continuations joined, comments cut)."""
+    text = (REPO / "deploy/README.md").read_text()
+    section = text[text.index("## From a blank"):text.index("## The robot (Jetson)")]
+    lines, current = [], ""
+    for line in section.splitlines():
+        if not line.startswith("    "):
+            continue
+        current += line.strip()
+        if current.endswith("\\"):
+            current = current[:-1] + " "
+            continue
+        lines.append(current.split("  #")[0].strip())
+        current = ""
+    return lines
+
+
+def test_every_command_of_the_walkthrough_runs_or_parses(tmp_path):
+    """setup.sh lines run (--dry-run into an empty --root); rag3dsg and edge-agent lines name a
+    subcommand that exists and only flags it has."""
+    commands = walkthrough_commands()
+    assert len(commands) >= 12
+    checked = 0
+    for command in commands:
+        words = command.replace("sudo -u rag3dsg ", "").replace("sudo ", "").split()
+        program = words[0].rsplit("/", 1)[-1]
+        if program == "setup.sh":
+            script = REPO / words[0].replace("/opt/rag3dsg/src/", "")
+            root = tmp_path / f"root{checked}"
+            done = subprocess.run(["bash", str(script), *words[1:], "--dry-run", "--root", str(root)],
+                                  capture_output=True, text=True, timeout=60)
+            assert done.returncode == 0, (command, done.stderr)
+            checked += 1
+        elif program in ("rag3dsg", "edge-agent"):
+            done = subprocess.run([sys.executable, "-m", "backend.cli" if program == "rag3dsg" else "edge_agent.cli",
+                                   words[1], "--help-all"], capture_output=True, text=True, timeout=60, cwd=REPO)
+            assert done.returncode == 0, (command, done.stderr)
+            for flag in (w.split("=")[0] for w in words[2:] if w.startswith("--")):
+                assert flag in done.stdout, (command, flag)
+            checked += 1
+    assert checked >= 4  # both setup.sh lines, edge-agent doctor, rag3dsg view
+
+
+def test_the_vlm_config_in_the_server_readme_loads(tmp_path):
+    text = (SERVER / "README.md").read_text()
+    block = text[text.index("```yaml\nbuild:") + len("```yaml\n"):]
+    (tmp_path / "serve.yaml").write_text(block[:block.index("```")])
+    config = load_config(ServeConfig, tmp_path / "serve.yaml")
+    vlm = config.build.providers.vlm
+    assert type(vlm).__name__ == "EndpointVlmConfig" and vlm.endpoint.model == "llava-hf/llava-1.5-7b-hf"
+    assert vlm.endpoint.base_url == "http://localhost:8000/v1" and vlm.endpoint.api_key_env is None

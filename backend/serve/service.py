@@ -77,7 +77,9 @@ class Serve:
         self._complete = past.complete_captures
         for run_dir in past.interrupted:
             self.say(f"marked {run_dir} interrupted (an earlier service stopped during it)")
-        session = open_session(self.config.source.zenoh)
+        session = self._open_session()
+        if session is None:
+            return  # stopped while the router could not be reached
         watcher = session.liveliness().declare_subscriber(f"{ZENOH_PREFIX}/*/@alive", self._on_token, history=True)
         who = ", ".join(self.config.robots) if self.config.robots else "every robot that announces itself"
         self.say(f"serving {who}; runs in {self.runs} (status: {self.runs / 'serve.json'}); Ctrl-C or SIGTERM stops")
@@ -89,6 +91,23 @@ class Serve:
             self._stop_runs()
             session.close()
             self._write_service_status(force=True, stopped=True)
+
+    def _open_session(self):
+        """The Zenoh session, retried every few seconds while the router cannot be reached (it may start later)."""
+        zenoh = self.config.source.zenoh
+        told = False
+        while not self.stop.is_set():
+            try:
+                return open_session(zenoh)
+            except (ConfigError, ImportError):
+                raise  # a bad setting or file: retrying will not help
+            except Exception as error:  # noqa: BLE001 (Zenoh raises its own ZError)
+                if not told:
+                    self.say(f"cannot reach {', '.join(zenoh.connect) or 'the Zenoh network'} ({error}); "
+                             "retrying every 2 s")
+                    told = True
+                self.stop.wait(2.0)
+        return None
 
     def step(self) -> None:
         """Presence changes, finished runs, new runs, the status file: one pass."""

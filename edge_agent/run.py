@@ -165,11 +165,28 @@ class _TeleopBeside:
         self.pipeline_stop.set()  # the pipeline ended by itself: the relay ends too
 
 
+def _check_link_files(config: AgentConfig) -> None:
+    """The stream's key and every session's TLS files, checked before anything is opened or written:
+    a missing, expired or mismatched file is one line and no capture directory."""
+    from shared.tls_files import check_tls_files
+
+    sessions = [(config.stream.enabled, config.stream.zenoh), (config.teleop.enabled, config.teleop.zenoh),
+                (config.odometry == "zenoh" and config.sim.scene is None and config.sim.replay is None, config.lio.zenoh)]
+    for used, zenoh in sessions:
+        if used and zenoh.tls.enabled:
+            check_tls_files(zenoh.tls)
+    if config.stream.enabled and config.stream.key_file:
+        from shared.stream import load_stream_key
+
+        load_stream_key(config.stream.key_file)
+
+
 def run_agent(config: AgentConfig, stop: threading.Event | None = None,
               progress: Optional[Callable[[int, int], None]] = None) -> CaptureSummary:
     """Build the sources and run one capture. SIGINT/SIGTERM stop it cleanly (main thread only).
     `progress(frames, total)`: the frames posed so far, of the replay's frames (total 0 from devices)."""
     stop = stop or threading.Event()
+    _check_link_files(config)
     simulated = config.sim.scene is not None or config.sim.replay is not None
     live_world = None
     if simulated and config.sim.teleop:

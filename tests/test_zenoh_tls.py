@@ -284,3 +284,29 @@ def wait_for(condition, timeout: float = 5.0) -> bool:
             return True
         time.sleep(0.02)
     return False
+
+
+def test_the_agent_refuses_bad_tls_files_or_key_before_any_capture_exists(pki, tmp_path):
+    from edge_agent.config import AgentConfig
+    from edge_agent.run import run_agent
+    from shared.errors import InputError
+
+    def agent(**stream) -> AgentConfig:
+        config = AgentConfig()
+        config.sim.scene, config.sim.seconds = "office", 1.0
+        config.recorder.output_dir, config.health.console = tmp_path / "captures", False
+        config.stream.enabled = True
+        config.stream.zenoh = ZenohConfig(mode="client", connect=["tls/localhost:7447"], multicast_scouting=False,
+                                          tls=stream.get("tls", TlsConfig()))
+        config.stream.key_file = stream.get("key_file", "")
+        return config
+
+    with pytest.raises(ConfigError, match="not signed by root_ca"):
+        run_agent(agent(tls=_tls(pki, "impostor")))
+    mismatched = _tls(pki, "robot-scout")
+    mismatched.private_key = str(pki / "robot-rover/key.pem")
+    with pytest.raises(ConfigError, match="does not match"):
+        run_agent(agent(tls=mismatched))
+    with pytest.raises(InputError, match="cannot be read"):
+        run_agent(agent(key_file=str(tmp_path / "none.key")))
+    assert not (tmp_path / "captures").exists()

@@ -127,6 +127,24 @@ def test_live_refuses_a_non_empty_run_directory_before_it_follows_anything(earli
     assert tree(earlier_run) == before
 
 
+def test_live_refuses_a_missing_certificate_before_its_run_directory_exists(tmp_path, capsys):
+    pytest.importorskip("cryptography")
+    out = tmp_path / "live"
+    code = rag3dsg(["live", "--robot", "scout", "--out", str(out), "perception.segmenter:simulated",
+                    "perception.embedder:simulated", "providers.vlm:simulated", "--world", str(_world(tmp_path)),
+                    "--source.zenoh.mode", "client", "--source.zenoh.connect", "tls/localhost:7447",
+                    "--source.zenoh.tls.root-ca", str(tmp_path / "ca.pem"), "--source.zenoh.tls.certificate",
+                    str(tmp_path / "cert.pem"), "--source.zenoh.tls.private-key", str(tmp_path / "key.pem")])
+    assert code == 2 and "ca.pem does not exist" in one_line_error(capsys, "rag3dsg live")
+    assert not out.exists()
+
+
+def _world(tmp_path):
+    path = tmp_path / "world.json"
+    path.write_text("{}")
+    return path
+
+
 def test_convert_replaces_an_earlier_capture_only_with_overwrite_and_only_once_complete(tmp_path, capsys):
     import shutil
 

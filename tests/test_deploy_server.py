@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -238,3 +239,44 @@ def test_the_vlm_config_in_the_server_readme_loads(tmp_path):
     vlm = config.build.providers.vlm
     assert type(vlm).__name__ == "EndpointVlmConfig" and vlm.endpoint.model == "llava-hf/llava-1.5-7b-hf"
     assert vlm.endpoint.base_url == "http://localhost:8000/v1" and vlm.endpoint.api_key_env is None
+
+
+def test_the_walkthroughs_copy_lines_work_with_ssh_replaced_by_a_local_shell(tmp_path):
+    """Step 3 as written, with `ssh jetson` run as a local shell and both machines' folders under
+    tmp_path (sudo, chown to rag3dsg dropped: no such user here)."""
+    (tmp_path / "server").mkdir()
+    (tmp_path / "jetson").mkdir()
+    install_server(tmp_path / "server")
+    setup("--root", str(tmp_path / "jetson"), "--no-install", "--no-systemctl", "--robot", "scout", "--router",
+          "server.lan:7447", script=JETSON_SETUP)
+    commands = walkthrough_commands()
+    start = commands.index("cd /srv/rag3dsg/certs")
+    lines = commands[start:start + 4]  # cd, the certificates to the robot, the key to the server, its mode
+    assert "chmod 0600 /srv/rag3dsg/keys/scout.key" in lines[-1]
+    script = "\n".join(lines)
+    script = script.replace("ssh jetson  'sudo ", "bash -c '").replace("ssh jetson sudo ", "")
+    script = re.sub(r"sudo chown \S+ \S+ && ", "", script.replace(" && sudo chown root:rag3dsg /etc/rag3dsg/certs/*", ""))
+    script = script.replace("sudo ", "")
+    script = script.replace("/srv/rag3dsg", f"{tmp_path}/server/srv/rag3dsg").replace(
+        "/etc/rag3dsg", f"{tmp_path}/jetson/etc/rag3dsg")
+    done = subprocess.run(["bash", "-euo", "pipefail", "-c", script], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0, (script, done.stderr)
+    certs = tmp_path / "jetson/etc/rag3dsg/certs"
+    check_tls_files(TlsConfig(str(certs / "ca.pem"), str(certs / "cert.pem"), str(certs / "key.pem")))
+    key = tmp_path / "server/srv/rag3dsg/keys/scout.key"
+    assert key.read_bytes() == (tmp_path / "jetson/etc/rag3dsg/stream.key").read_bytes()
+    assert oct(key.stat().st_mode & 0o777) == "0o600" and oct((certs / "key.pem").stat().st_mode & 0o777) == "0o640"
+
+
+@pytest.mark.skipif(shutil.which("apt-cache") is None, reason="apt-cache not installed (not a Debian/Ubuntu machine)")
+def test_the_packages_the_walkthrough_and_setup_scripts_install_exist():
+    names = set()
+    for text in [*walkthrough_commands(), SETUP.read_text(), JETSON_SETUP.read_text()]:
+        for match in re.finditer(r"apt-get install -y((?: +[-a-z0-9.+]+)+)", text):
+            names |= {w for w in match[1].split() if not w.startswith("-")}
+    assert {"git", "python3-venv", "chrony", "can-utils", "libusb-1.0-0"} <= names
+    done = subprocess.run(["apt-cache", "show", *sorted(names)], capture_output=True, text=True)
+    missing = [n for n in sorted(names) if f"Package: {n}\n" not in done.stdout]
+    if missing and "E: No packages found" in done.stderr and not done.stdout:
+        pytest.skip("the apt lists are empty here (no apt-get update)")
+    assert not missing, missing

@@ -3,10 +3,11 @@ access control generated for two robots (backend/router.py, deploy/server/router
 real edge agents (processes) replaying a synthetic capture in real time, each with its own
 certificate and stream key, and one service following both (each run a `rag3dsg live` process).
 
-Must-shows of the deployment issue: a robot with a valid certificate streams to the service and
-its graph is built, loss-free (its kept capture equals the agent's file); robot A's certificate
-cannot put on robot B's keys (B's run sees nothing of it); a client without a certificate cannot
-connect; killing robot A mid-run leaves B's run untouched and A's capture kept and marked incomplete.
+Must-shows of the deployment issue: robots with valid certificates stream to the service at once
+and their graphs are built, loss-free (each kept capture equals its agent's file); one robot's
+certificate cannot put on another's keys (that run sees nothing of it); a client without a
+certificate cannot connect; killing a robot mid-run leaves the others untouched and its capture
+kept and marked incomplete.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from tests.pki_util import REPO, make_pki, tls, tls_flags  # noqa: E402
 from tests.sim_util import simulated_build  # noqa: E402
 from tests.zenoh_util import free_tcp_port, wait_until  # noqa: E402
 
-ROBOTS = ("alpha", "beta")
+ROBOTS = ("alpha", "beta", "gamma")
+"""alpha and beta stream to the end; gamma is killed mid-run."""
 
 
 def messages(capture: Path) -> list[tuple[int, str, int, bytes]]:
@@ -80,7 +82,7 @@ def finished(runs: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
+def test_two_robots_complete_through_the_mtls_router_while_a_third_is_killed_mid_run(tmp_path):
     run_sim(SimConfig(scene="office", seed=7, seconds=10.0, out=tmp_path / "sim"))
     pki = make_pki(tmp_path / "pki", [("router", "main"), ("backend", "server"), ("operator", "alice"),
                                       *(("robot", r) for r in ROBOTS)])
@@ -108,16 +110,16 @@ def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
             open_session(client(endpoint, None)).close()
         time.sleep(1.0)
         agents = {r: start_agent(r, tmp_path / "sim", tmp_path / f"robot-{r}", endpoint, pki, keys) for r in ROBOTS}
-        assert wait_until(lambda: run_status(config.runs, "alpha").get("delivered", 0) > 300, 60), said.getvalue()
-        # Robot alpha's certificate tries to speak for beta (data and its end of capture): the router drops it.
-        alpha = open_session(client(endpoint, pki, "robot-alpha"))
+        assert wait_until(lambda: run_status(config.runs, "gamma").get("delivered", 0) > 300, 60), said.getvalue()
+        # Robot gamma's certificate tries to speak for beta (data and its end of capture): the router drops it.
+        gamma = open_session(client(endpoint, pki, "robot-gamma"))
         forged = StreamAttachment(seq=3, log_time_ns=1, capture_id=42).to_bytes()
-        alpha.put("rag3dsg/beta/imu/data", b"\x00\x01\x00\x00forged", attachment=forged)
-        alpha.put("rag3dsg/beta/@end", b"forged end")
-        alpha.close()
-        agents["alpha"].send_signal(signal.SIGKILL)  # mid-run: no end of capture, no goodbye
-        assert agents["beta"].wait(120) == 0
-        assert wait_until(lambda: len(finished(config.runs)) >= 2, 240), said.getvalue()
+        gamma.put("rag3dsg/beta/imu/data", b"\x00\x01\x00\x00forged", attachment=forged)
+        gamma.put("rag3dsg/beta/@end", b"forged end")
+        gamma.close()
+        agents["gamma"].send_signal(signal.SIGKILL)  # mid-run: no end of capture, no goodbye
+        assert agents["alpha"].wait(120) == 0 and agents["beta"].wait(120) == 0
+        assert wait_until(lambda: len(finished(config.runs)) >= 3, 240), said.getvalue()
     finally:
         stop.set()
         service.join(120)
@@ -127,29 +129,28 @@ def test_two_robots_through_the_mtls_router_one_killed_mid_run(tmp_path):
         router.close()
     assert not service.is_alive()
 
-    beta = run_status(config.runs, "beta")
-    assert beta["state"] == "complete", said.getvalue()
-    beta_run = next((config.runs / "beta").iterdir())
-    stream = json.loads((beta_run / "stream.json").read_text())
-    assert stream["complete"] and stream["lost"] == []
-    assert stream["unauthenticated"] == stream["other_capture"] == stream["bad_samples"] == stream["conflicts"] == 0
-    assert messages(beta_run / "capture") == messages(tmp_path / "robot-beta/capture")
-    assert json.loads((beta_run / "graph.json").read_text())["nodes"]
+    for robot in ("alpha", "beta"):  # both streamed at once, both whole, both built
+        assert run_status(config.runs, robot)["state"] == "complete", said.getvalue()
+        run = next((config.runs / robot).iterdir())
+        stream = json.loads((run / "stream.json").read_text())
+        assert stream["complete"] and stream["lost"] == []
+        assert stream["unauthenticated"] == stream["other_capture"] == stream["bad_samples"] == stream["conflicts"] == 0
+        assert messages(run / "capture") == messages(tmp_path / f"robot-{robot}/capture")
+        assert json.loads((run / "graph.json").read_text())["nodes"]
 
-    alpha_status = run_status(config.runs, "alpha")
-    assert alpha_status["state"] == "incomplete" and "went away" in alpha_status["problem"]
-    alpha_run = next((config.runs / "alpha").iterdir())
-    kept = messages(alpha_run / "capture")
+    gamma_status = run_status(config.runs, "gamma")
+    assert gamma_status["state"] == "incomplete" and "went away" in gamma_status["problem"]
+    gamma_run = next((config.runs / "gamma").iterdir())
+    kept = messages(gamma_run / "capture")
     # The killed agent's own file lacks its summary; its complete chunks are what recover keeps.
     from shared.capture.recover import recover
 
-    recover(tmp_path / "robot-alpha/capture", None, tmp_path / "alpha-recovered")
-    on_robot = messages(tmp_path / "alpha-recovered/capture")
+    recover(tmp_path / "robot-gamma/capture", None, tmp_path / "gamma-recovered")
+    on_robot = messages(tmp_path / "gamma-recovered/capture")
     common = min(len(kept), len(on_robot))
     assert len(kept) > 300 and common > 0 and kept[:common] == on_robot[:common]
-    assert (alpha_run / "live.log").read_text()
-    assert "robot alpha: run" in said.getvalue() and "incomplete" in said.getvalue()
-
+    assert (gamma_run / "live.log").read_text()
+    assert "robot gamma: run" in said.getvalue() and "incomplete" in said.getvalue()
 
 @pytest.mark.slow
 def test_a_robot_away_too_long_is_marked_then_received_whole_when_it_returns_and_stop_interrupts(tmp_path):

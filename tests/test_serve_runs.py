@@ -92,3 +92,14 @@ def test_serve_config_checks(tmp_path):
     config = ServeConfig(key_dir=tmp_path)
     assert config.key_file("scout") == tmp_path / "scout.key" and config.key_file("rover") is None
     assert "out" not in config.build_fields() and "capture" not in config.build_fields()
+
+
+def test_serve_refuses_a_missing_certificate_in_one_line(tmp_path):
+    from backend.serve.service import Serve
+    from shared.tls_files import TlsConfig
+
+    config = ServeConfig(runs=tmp_path / "runs")
+    config.source.zenoh.mode, config.source.zenoh.connect = "client", ["tls/localhost:7447"]
+    config.source.zenoh.tls = TlsConfig(str(tmp_path / "ca.pem"), str(tmp_path / "cert.pem"), str(tmp_path / "key.pem"))
+    with pytest.raises(ConfigError, match="ca.pem does not exist"):
+        Serve(config).run()

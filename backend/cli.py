@@ -118,7 +118,10 @@ def live_command(args: Sequence[str]) -> int:
     def stop(signum, frame):  # systemd and rag3dsg serve stop a run with SIGTERM: finish it as Ctrl-C does
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, stop)
+    import threading
+
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
+        signal.signal(signal.SIGTERM, stop)
     try:
         result = run_live(config)
     except TimeoutError as error:

@@ -74,6 +74,7 @@ class ZenohLiveSource(MessageSource):
         self._capture_id: int | None = None
         self._ignored = {int(str(text), 16) for text in config.ignore_captures}
         self._other_capture_at = 0.0  # when a message of another capture last arrived
+        self._last_own = 0.0  # when a message of this capture last arrived, live or by backfill
         self._other_capture_id: int | None = None
         self._key = load_stream_key(config.key_file) if config.key_file else None
         self._end: CaptureEnd | None = None
@@ -256,6 +257,7 @@ class ZenohLiveSource(MessageSource):
     def _accept(self, message: RawMessage, live: bool) -> None:
         seq, stats, now = message.seq, self._stats, time.monotonic()
         with self._cond:
+            self._last_own = now
             if live:
                 self._last_sample = now
             if self._next_seq is None:
@@ -408,14 +410,15 @@ class ZenohLiveSource(MessageSource):
         quiet_since = max(self._last_sample, self._last_presence_change, self._started_at)
         received = self._last_sample > 0 or stats.received_backfill > 0  # a capture only backfilled counts too
         if (stats.end_message_count is None and not stats.robot_present and received
-                and now - quiet_since > config.end_of_stream_timeout_s):
+                and not stats.ended_without_announcement and now - quiet_since > config.end_of_stream_timeout_s):
             self._give_up(self._gaps, f"robot {config.robot} gone for {config.end_of_stream_timeout_s} s")
             stats.ended_without_announcement = True
             log.error("robot %s: stream ended without an end-of-capture announcement", config.robot)
             self._cond.notify_all()
             return None
-        if (stats.end_message_count is None and self._capture_id is not None and now - self._other_capture_at < 1.0
-                and now - max(self._last_sample, self._started_at) > config.superseded_after_s):
+        if (stats.end_message_count is None and self._capture_id is not None and not stats.ended_without_announcement
+                and now - self._other_capture_at < 1.0
+                and now - max(self._last_own, self._started_at) > config.superseded_after_s):
             stats.superseded_by = self._other_capture_id
             self._give_up(self._gaps, f"the agent restarted (capture {self._other_capture_id:016x}): the rest of "
                                       "this capture is only in the robot's files")

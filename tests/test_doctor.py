@@ -27,6 +27,7 @@ from shared.se3 import Pose
 from shared.sim.scout_base import SimulatedScoutBase
 from shared.zenoh_session import open_session
 from tests.ch110_util import packets_from_record, simulated_record
+from tests.pki_util import make_certs_module
 from tests.test_ch110_serial import PtyDevice
 from tests.zenoh_util import connecting, free_tcp_port
 
@@ -280,17 +281,6 @@ def test_clocks_from_chronyc_tracking_and_unknown_without_it(tmp_path):
     assert "fix: sudo apt install chrony" in text and code == 0
 
 
-def _make_certs():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "deploy/server/make_certs.py"
-    spec = importlib.util.spec_from_file_location("make_certs", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _tls_flags(ca, who) -> list[str]:
     return ["--stream.enabled", "--stream.zenoh.tls.root-ca", str(ca / "ca.pem"),
             "--stream.zenoh.tls.certificate", str(who / "cert.pem"), "--stream.zenoh.tls.private-key", str(who / "key.pem")]
@@ -298,7 +288,7 @@ def _tls_flags(ca, who) -> list[str]:
 
 def test_the_robots_certificate_passes_and_one_from_another_ca_or_missing_fails_with_the_fix(tmp_path):
     pytest.importorskip("cryptography")
-    certs = _make_certs()
+    certs = make_certs_module()
     certs.make_ca(tmp_path / "ca")
     certs.issue("robot", "scout", tmp_path / "ca", tmp_path / "scout")
     certs.make_ca(tmp_path / "other-ca")

@@ -9,9 +9,7 @@ allowed key afterwards: once the sentinel has arrived, the denied message would 
 from __future__ import annotations
 
 import datetime as dt
-import importlib.util
 import json
-import socket
 import stat
 import time
 from pathlib import Path
@@ -25,11 +23,11 @@ from backend.router import RouterConfig, open_router  # noqa: E402
 from shared.errors import ConfigError  # noqa: E402
 from shared.tls_files import TlsConfig, check_tls_files  # noqa: E402
 from shared.zenoh_session import ZenohConfig, open_session  # noqa: E402
+from tests.pki_util import REPO, make_certs_module  # noqa: E402
+from tests.pki_util import tls as _tls  # noqa: E402
+from tests.zenoh_util import free_tcp_port, wait_until  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("make_certs", REPO / "deploy/server/make_certs.py")
-make_certs = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(make_certs)
+make_certs = make_certs_module()
 
 IDENTITIES = [("router", "main"), ("robot", "scout"), ("robot", "rover"), ("backend", "server"), ("operator", "alice")]
 
@@ -43,11 +41,6 @@ def pki(tmp_path_factory) -> Path:
     make_certs.make_ca(root / "other-ca")
     make_certs.issue("robot", "scout", root / "other-ca", root / "impostor")
     return root
-
-
-def _tls(pki: Path, who: str) -> TlsConfig:
-    return TlsConfig(root_ca=str(pki / "ca/ca.pem"), certificate=str(pki / who / "cert.pem"),
-                     private_key=str(pki / who / "key.pem"))
 
 
 def test_certificates_name_the_role_and_keys_are_private(pki):
@@ -104,15 +97,9 @@ def test_router_refuses_missing_files(pki, tmp_path):
         open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"), tls=bad))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def router(pki):
-    endpoint = f"tls/localhost:{_free_port()}"
+    endpoint = f"tls/localhost:{free_tcp_port()}"
     session = open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"),
                                        listen=[endpoint], tls=_tls(pki, "router-main")))
     yield endpoint
@@ -240,7 +227,7 @@ def test_the_files_access_control_is_the_generated_one_for_its_names():
 
 @pytest.fixture(scope="module")
 def two_robot_router(pki):
-    endpoint = f"tls/localhost:{_free_port()}"
+    endpoint = f"tls/localhost:{free_tcp_port()}"
     session = open_router(RouterConfig(zenoh_config=str(REPO / "deploy/server/router.json5"), listen=[endpoint],
                                        tls=_tls(pki, "router-main"), robots=["scout", "rover"], backends=["server"],
                                        operators=["alice"]))
@@ -259,7 +246,7 @@ def test_generated_access_control_keeps_each_robot_to_its_own_keys(pki, two_robo
         rover_commands = _Inbox(rover, "rag3dsg/rover/cmd_vel")
         # A declared publisher sends only once it hears of a subscriber: the robot must be told of the backend's.
         publisher = rover.declare_publisher("rag3dsg/rover/imu/data")
-        assert wait_for(lambda: publisher.matching_status.matching), "the robot never learnt of the backend's subscriber"
+        assert wait_until(lambda: publisher.matching_status.matching), "the robot never learnt of the backend's subscriber"
         rover.put("rag3dsg/scout/imu/data", b"rover-as-scout")
         scout.put("rag3dsg/rover/imu/data", b"scout-as-rover")
         publisher.put(b"rover-own")
@@ -275,15 +262,6 @@ def test_generated_access_control_keeps_each_robot_to_its_own_keys(pki, two_robo
     finally:
         for session in (operator, rover, scout, backend):
             session.close()
-
-
-def wait_for(condition, timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_the_agent_refuses_bad_tls_files_or_key_before_any_capture_exists(pki, tmp_path):

@@ -246,11 +246,7 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
                               "(the received capture is kept in it): choose another --out")
     check_simulated(config, config.world, "no --world WORLD.json was given")
     check_models(config)
-    if config.source.zenoh.tls.enabled:
-        from shared.tls_files import check_tls_files
-
-        check_tls_files(config.source.zenoh.tls)  # before the run directory exists, not when the session opens
-    source = ZenohLiveSource(config.source)  # reads the stream key: a bad one fails before anything is written
+    source = ZenohLiveSource(config.source)  # checks the stream key and TLS files: a bad one fails before anything is written
     recorder = McapRecorder(RecorderConfig(output_dir=capture.parent, capture_name=capture.name))
     if config.world is not None:
         shutil.copyfile(config.world, capture / "world.json")  # build_map finds the world beside the capture

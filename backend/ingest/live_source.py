@@ -38,6 +38,7 @@ from backend.ingest.sources import MessageSource, RawMessage
 from shared.stream import (BackfillRequest, CaptureEnd, StreamAttachment, UnauthenticatedError, backfill_key,
                            end_of_capture_key, liveliness_key, load_stream_key)
 from shared.teleop import cmd_vel_key
+from shared.tls_files import check_tls_files
 from shared.topics import parse_zenoh_key, robot_key_expr
 from shared.zenoh_session import open_session
 
@@ -77,6 +78,7 @@ class ZenohLiveSource(MessageSource):
         self._last_own = 0.0  # when a message of this capture last arrived, live or by backfill
         self._other_capture_id: int | None = None
         self._key = load_stream_key(config.key_file) if config.key_file else None
+        check_tls_files(config.zenoh.tls)  # here, not when the session opens: a caller writes nothing first
         self._end: CaptureEnd | None = None
         self._check = CaptureCheck()
         self._highest = -1  # highest sequence number known to exist

@@ -68,40 +68,9 @@ done
 [ -z "$robot" ] || [[ "$robot" =~ ^[a-z0-9][a-z0-9_-]{0,62}$ ]] || die "--robot '$robot': lowercase letters, digits, '_', '-'"
 [ -z "$router" ] || [[ "$router" =~ ^[A-Za-z0-9.-]+:[0-9]{1,5}$ ]] || die "--router '$router' is not HOST:PORT"
 
-# Run a command, or only print it under --dry-run.
-run() {
-    echo "+ $*"
-    [ "$dry_run" = 1 ] || "$@"
-}
-
-# Install content (from stdin) at $root$1 with mode $2, only when it differs from what is there.
-put() {
-    local dest="$root$1" mode="$2" tmp
-    tmp="$(mktemp)"
-    cat >"$tmp"
-    if [ -f "$dest" ] && cmp -s "$tmp" "$dest"; then
-        echo "= $dest (unchanged)"
-    else
-        echo "+ install -D -m $mode $dest"
-        [ "$dry_run" = 1 ] || install -D -m "$mode" "$tmp" "$dest"
-    fi
-    rm -f "$tmp"
-}
-
-# Install $1 from the repository only when missing (files the operator edits afterwards).
-put_once() {
-    local src="$1" dest="$root$2" mode="$3"
-    if [ -e "$dest" ]; then
-        echo "= $dest (exists, kept)"
-    else
-        echo "+ install -D -m $mode $src $dest"
-        [ "$dry_run" = 1 ] || install -D -m "$mode" "$src" "$dest"
-    fi
-}
-
-make_dir() {
-    if [ -d "$root$1" ]; then echo "= $root$1/ (exists)"; else run mkdir -p "$root$1"; fi
-}
+# run, put, put_once, make_dir
+# shellcheck source=deploy/setup_lib.sh
+source "$here/../setup_lib.sh"
 
 # 1. Packages and the agent.
 if [ "$do_install" = 1 ]; then
@@ -125,7 +94,7 @@ make_dir /etc/rag3dsg
 make_dir /var/lib/rag3dsg
 make_dir "$captures"
 make_dir /etc/rag3dsg/certs
-put_once "$here/agent.yaml" /etc/rag3dsg/agent.yaml 0644
+put_once /etc/rag3dsg/agent.yaml 0644 <"$here/agent.yaml"
 if [ -n "$robot" ]; then
     # The robot's name and its stream through the router (TLS with /etc/rag3dsg/certs/); other lines kept.
     if [ "$dry_run" = 1 ] && [ ! -e "$root/etc/rag3dsg/agent.yaml" ]; then

@@ -74,39 +74,9 @@ done
 [[ "$extras" =~ ^[a-z,]+$ ]] || die "--extras '$extras' is not a comma-separated list of extras"
 [ -z "$root" ] || [ -d "$root" ] || [ "$dry_run" = 1 ] || die "--root '$root' is not a directory"
 
-run() {
-    echo "+ $*"
-    [ "$dry_run" = 1 ] || "$@"
-}
-
-# Install content (from stdin) at $root$1 with mode $2, only when it differs from what is there.
-put() {
-    local dest="$root$1" mode="$2" tmp
-    tmp="$(mktemp)"
-    cat >"$tmp"
-    if [ -f "$dest" ] && cmp -s "$tmp" "$dest"; then
-        echo "= $dest (unchanged)"
-    else
-        echo "+ install -D -m $mode $dest"
-        [ "$dry_run" = 1 ] || install -D -m "$mode" "$tmp" "$dest"
-    fi
-    rm -f "$tmp"
-}
-
-# Install content (from stdin) only when missing (files the operator edits afterwards).
-put_once() {
-    local dest="$root$1" mode="$2"
-    if [ -e "$dest" ]; then
-        cat >/dev/null
-        echo "= $dest (exists, kept)"
-    else
-        put "$1" "$mode"
-    fi
-}
-
-make_dir() {
-    if [ -d "$root$1" ]; then echo "= $root$1/ (exists)"; else run mkdir -p "$root$1"; fi
-}
+# run, put, put_once, make_dir
+# shellcheck source=deploy/setup_lib.sh
+source "$here/../setup_lib.sh"
 
 yaml_list() { local IFS=,; echo "[$*]"; }
 

@@ -113,7 +113,7 @@ def live_command(args: Sequence[str]) -> int:
                                    "for --source.robot NAME.")
     import signal
 
-    from backend.live import _incompleteness
+    from backend.live import describe_incompleteness
 
     def stop(signum, frame):  # systemd and rag3dsg serve stop a run with SIGTERM: finish it as Ctrl-C does
         raise KeyboardInterrupt
@@ -136,7 +136,7 @@ def live_command(args: Sequence[str]) -> int:
           f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "
           f"messages: {stream.received_live} live, {stream.received_backfill} backfilled)")
     if not result.complete:
-        print(f"rag3dsg live: the stream was incomplete: {_incompleteness(stream)} (see stream.json; "
+        print(f"rag3dsg live: the stream was incomplete: {describe_incompleteness(stream)} (see stream.json; "
               "the robot's files are the record: `rag3dsg build` them)", file=sys.stderr)
         return 1
     return 0

@@ -216,7 +216,7 @@ class _Progress:
             self.tick()
 
 
-def _incompleteness(stream: LiveSourceStats) -> str:
+def describe_incompleteness(stream: LiveSourceStats) -> str:
     """Why the received capture is not the agent's, in one line."""
     problems = [f"{stream.lost_messages} messages lost"] if stream.lost else []
     if stream.superseded_by is not None:
@@ -280,7 +280,7 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
                    **asdict(stream)}
         (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
         if final == "complete" and not stream.complete:
-            final, problem = "incomplete", _incompleteness(stream)
+            final, problem = "incomplete", describe_incompleteness(stream)
         display.write_status(final, problem)
     if stream.lost:
         log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,

@@ -61,11 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     if not _HOST_PORT.match(args.router):
         parser.error(f"--router {args.router!r} is not HOST:PORT")
     try:
-        text = configure(args.file.read_text(encoding="utf-8"), args.robot, args.router, args.certs.rstrip("/"))
+        before = args.file.read_text(encoding="utf-8")
+        text = configure(before, args.robot, args.router, args.certs.rstrip("/"))
     except (OSError, ValueError) as error:
         print(f"configure_agent.py: {error}", file=sys.stderr)
         return 2
-    if text == args.file.read_text(encoding="utf-8"):
+    if text == before:
         print(f"= {args.file} (robot {args.robot} through tls/{args.router}: unchanged)")
         return 0
     tmp = args.file.with_name(f".{args.file.name}.part")

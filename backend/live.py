@@ -218,12 +218,13 @@ class _Progress:
 
 def describe_incompleteness(stream: LiveSourceStats) -> str:
     """Why the received capture is not the agent's, in one line."""
-    problems = [f"{stream.lost_messages} messages lost"] if stream.lost else []
+    reasons = sorted({lost.reason for lost in stream.lost})
+    problems = [f"{stream.lost_messages} messages lost ({'; '.join(reasons)})"] if stream.lost else []
     if stream.superseded_by is not None:
         problems.append(f"the agent restarted (capture {stream.superseded_by:016x}) before this capture ended")
     elif stream.ended_without_announcement or stream.end_message_count is None:
         problems.append("no end-of-capture announcement (the robot went away)")
-    elif stream.end_verified is False:
+    elif stream.end_verified is False and not stream.lost:  # lost messages explain a mismatch already
         problems.append("what arrived does not match the agent's end (count, topics or digest)")
     if stream.conflicts:
         problems.append(f"{stream.conflicts} messages arrived in two different versions (another peer publishes as the robot)")

@@ -267,6 +267,37 @@ def test_a_gap_the_agent_cannot_fill_is_reported_after_the_timeout_and_skipped(s
     assert len(agent.queries) >= 3  # it kept asking, with backoff
 
 
+def test_a_robot_that_announced_its_end_and_went_away_with_gaps_open_ends_the_stream(sim_capture):
+    """Found by CI under load: an agent killed while lingering after its end left the run waiting
+    forever (gaps only age while the robot is reachable). Control: while it stays reachable, the
+    same gaps outlive end_of_stream_timeout_s; once it is gone that long they are given up."""
+    port = free_tcp_port()
+    agent = AgentDouble(sim_capture, listening(port), unavailable=frozenset({20, 21, 22}))
+    n = len(agent.messages)
+    source = ZenohLiveSource(live_config(connecting(port), gap_give_up_s=60.0, end_of_stream_timeout_s=1.0)).start()
+    got: list = []
+    try:
+        agent.wait_for_subscriber()
+        assert wait_until(lambda: source.snapshot().robot_present)
+        thread = consume(source, got)
+        agent.publish(range(n), skip={20, 21, 22})
+        agent.end()
+        assert wait_until(lambda: source.snapshot().end_message_count == n)
+        time.sleep(2.5)  # reachable, so the gaps wait (for gap_give_up_s), whatever end_of_stream_timeout_s says
+        assert source.snapshot().lost == [] and thread.is_alive()
+        agent.close()
+        left = time.monotonic()
+        stats = finished(source, thread)
+        took = time.monotonic() - left
+    finally:
+        source.close()
+        agent.close()
+    assert not thread.is_alive() and 1.0 <= took < 15.0
+    assert stats.lost == [LostRange(20, 22, stats.lost[0].reason)] and "went away" in stats.lost[0].reason
+    assert [m.seq for m in got] == [s for s in range(n) if s not in (20, 21, 22)]
+    assert not stats.complete and not stats.ended_without_announcement
+
+
 def test_a_link_cut_mid_capture_is_caught_up_by_backfill_and_presence_is_seen_going_and_coming(sim_capture):
     port = free_tcp_port()
     presence: list[bool] = []

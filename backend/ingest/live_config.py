@@ -45,7 +45,8 @@ class LiveSourceConfig:
     """With no data for this long and no end announced yet, ask the agent whether the capture
     ended (in case its announcement was missed), seconds; also the interval between such asks."""
     end_of_stream_timeout_s: float = 60.0
-    """Without an end announcement, end the stream once the robot has been gone and silent this long, seconds."""
+    """End the stream once the robot has been gone and silent this long: without an end announcement,
+    or with one but messages still to backfill (those are given up and reported), seconds."""
     start_timeout_s: float = 0.0
     """Raise TimeoutError when nothing arrives from the robot within this many seconds; 0 = wait forever."""
     superseded_after_s: float = 10.0

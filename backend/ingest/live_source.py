@@ -15,6 +15,8 @@ as missing, and fetched by backfill once the consumer has caught up; the agent h
 The stream ends when the agent's CaptureEnd has arrived (put, or answered to a query on the end
 key once the stream goes quiet) and every message before it has been delivered or given up; or,
 without an announcement, when the robot has been gone and silent for `end_of_stream_timeout_s`.
+A robot that announced its end and then went away for that long before backfill caught up has
+its open gaps given up (reported) the same way: the run ends instead of waiting for it forever.
 
 Trust (shared/stream.py): with `key_file`, samples and ends whose tag does not verify are dropped
 and counted (`unauthenticated`). Either way the source follows one capture id, ignores an end
@@ -411,12 +413,16 @@ class ZenohLiveSource(MessageSource):
             return None
         quiet_since = max(self._last_sample, self._last_presence_change, self._started_at)
         received = self._last_sample > 0 or stats.received_backfill > 0  # a capture only backfilled counts too
-        if (stats.end_message_count is None and not stats.robot_present and received
-                and not stats.ended_without_announcement and now - quiet_since > config.end_of_stream_timeout_s):
+        gone = not stats.robot_present and received and now - quiet_since > config.end_of_stream_timeout_s
+        if gone and stats.end_message_count is None and not stats.ended_without_announcement:
             self._give_up(self._gaps, f"robot {config.robot} gone for {config.end_of_stream_timeout_s} s")
             stats.ended_without_announcement = True
             log.error("robot %s: stream ended without an end-of-capture announcement", config.robot)
             self._cond.notify_all()
+            return None
+        if gone and self._gaps:  # it announced its end, then went away before backfill caught up
+            self._give_up(self._gaps, f"robot {config.robot} went away before they were backfilled "
+                                      f"(gone for {config.end_of_stream_timeout_s} s)")
             return None
         if (stats.end_message_count is None and self._capture_id is not None and not stats.ended_without_announcement
                 and now - self._other_capture_at < 1.0

@@ -20,7 +20,7 @@ from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAtta
 from shared.topics import parse_zenoh_key, robot_key_expr, topic_by_name
 from shared.zenoh_session import ZenohConfig, open_session
 from tests.mcap_util import CapturePlan, planned_messages
-from tests.zenoh_util import connecting, free_tcp_port, listening, wait_until
+from tests.zenoh_util import connecting, free_tcp_port, listening, queryable_reachable, wait_until
 
 ROBOT = "scout"
 
@@ -228,7 +228,7 @@ def test_backfill_returns_exactly_the_stored_messages_while_recording_and_after(
 def test_bad_parameters_get_an_error_reply_that_names_the_problem(backend, tmp_path, parameters, message):
     session, port = backend
     with EdgeStreamer(ROBOT, stream_config(port)) as streamer:
-        assert wait_until(lambda: streamer.stats().connected)
+        assert queryable_reachable(session, backfill_key(ROBOT))
         got, errors = query_backfill(session, parameters)
         assert got == [] and len(errors) == 1 and message in errors[0] and "bad backfill request" in errors[0]
         assert streamer.stats().backfill.bad_queries == 1
@@ -239,6 +239,7 @@ def test_a_query_that_only_accepts_replies_on_its_own_key_is_told_how_to_ask(bac
     recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="cap"))
     with EdgeStreamer(ROBOT, stream_config(port)).attach(recorder) as _:
         record(recorder, planned_messages(CapturePlan(seconds=0.2)))
+        assert queryable_reachable(session, backfill_key(ROBOT))
         got, errors = query_backfill(session, "first_seq=0;last_seq=3", accept_replies=zenoh.ReplyKeyExpr.MATCHING_QUERY)
         assert got == [] and len(errors) == 1 and "accept_replies=ReplyKeyExpr.ANY" in errors[0]
         still, = list(session.get(end_of_capture_key(ROBOT), timeout=5.0))

@@ -29,3 +29,13 @@ def wait_until(condition, timeout_s: float = 5.0, interval_s: float = 0.02) -> b
             return True
         time.sleep(interval_s)
     return condition()
+
+
+def queryable_reachable(session, key_expr: str, timeout_s: float = 10.0) -> bool:
+    """Whether a queryable on `key_expr` becomes reachable from `session` within the timeout: an
+    agent's session being open does not mean its queryable's declaration has reached this one."""
+    querier = session.declare_querier(key_expr)
+    try:
+        return wait_until(lambda: querier.matching_status.matching, timeout_s)
+    finally:
+        querier.undeclare()

@@ -32,6 +32,11 @@ method: |
   Relations hold only what is plain in the images; the picture frame at the counter's corner straddles both legs
   and has none. frames_visible: the object's box projects into the frame and >= 200 depth pixels fall in it
   grown by 3 cm (--count-visible, all 200 frames); floor-standing boxes also catch floor points at their base.
+  The two TVs were moved 8-9 cm forward (centre y 3.326 and 3.333 -> 3.245) on 2026-12-24: the depth inside their
+  x-z footprints, fused over every 2nd frame, has two layers, the screens' fronts at y 3.205-3.28 (1st-99th
+  percentile) and the wall at 3.38-3.46, and the boxes had sat in the empty gap between them (fitted on the
+  unregistered depth, whose pixels there were mostly wall). frames_visible and checked_in_frames were recounted for
+  them (frames 70 and 120 dropped: 24 and 4 depth points in the new boxes).
 objects:
 - id: 1
   category: floor
@@ -207,22 +212,22 @@ objects:
   category: tv
   synonyms: [television, screen, monitor, display]
   coco: tv
-  center: [1.259, 3.326, -0.148]
+  center: [1.259, 3.245, -0.148]
   extent: [0.61, 0.1, 0.51]
   yaw: -0.001
   structural: false
-  frames_visible: 38
-  checked_in_frames: [120, 135, 145, 150]
+  frames_visible: 15
+  checked_in_frames: [135, 145, 150]
 - id: 19
   category: tv
   synonyms: [television, screen, monitor, display]
   coco: tv
-  center: [0.506, 3.333, -0.138]
+  center: [0.506, 3.245, -0.138]
   extent: [0.51, 0.1, 0.43]
   yaw: -0.001
   structural: false
-  frames_visible: 90
-  checked_in_frames: [70, 80, 100, 120, 150, 160]
+  frames_visible: 81
+  checked_in_frames: [80, 100, 120, 150, 160]
 - id: 20
   category: computer
   synonyms: [computer tower, pc, desktop computer]

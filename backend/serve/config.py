@@ -61,13 +61,21 @@ class ServeConfig:
     """On SIGTERM, how long each run gets to close its capture before it is killed, seconds."""
     poll_s: float = 0.5
     """How often the service looks at its runs and the robots' presence, seconds."""
+    retry_initial_s: float = 30.0
+    """A run that failed (it could not start, crashed, or its build raised) while its robot is still
+    announced is started again after this many seconds, doubled for each failure in a row up to
+    retry_max_s; the new run backfills the capture from the agent. 0 = never retry."""
+    retry_max_s: float = 600.0
+    """Longest wait before starting a failed robot's run again, seconds."""
 
     def __post_init__(self) -> None:
         for robot in self.robots:
             check_robot_dir_name(robot)
-        for name in ("stop_timeout_s", "poll_s"):
+        for name in ("stop_timeout_s", "poll_s", "retry_max_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"ServeConfig.{name} must be > 0 seconds, got {getattr(self, name)!r}")
+        if self.retry_initial_s < 0:
+            raise ConfigError(f"ServeConfig.retry_initial_s must be >= 0 seconds (0 = never retry), got {self.retry_initial_s!r}")
         if self.progress_every_s < 0:
             raise ConfigError(f"ServeConfig.progress_every_s must be >= 0, got {self.progress_every_s!r}")
         if self.require_keys and self.key_dir is None:

@@ -8,7 +8,9 @@
                 builds the graph when the capture ends (backend/live.py)
     finish      the process ends: complete, incomplete (kept and marked), or failed (kept and marked)
     next        the agent restarted under the same name (the run says superseded_by): a new run at once;
-                otherwise the robot's next appearance starts the next run
+                a run that failed while its robot is still announced: a new run after retry_initial_s,
+                doubled per failure in a row (retry_max_s at most); otherwise the robot's next
+                appearance starts the next run
 
 Each run is a process of its own, so one robot's crash, memory or stuck provider never touches
 another's run. Captures already received whole are never followed again (source.ignore_captures),
@@ -24,6 +26,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -67,6 +70,8 @@ class Serve:
         self._finished: list[dict] = []
         self._complete: dict[str, set[str]] = {}
         self._refused: set[str] = set()
+        self._failures: dict[str, int] = {}  # failed runs in a row, per robot
+        self._retry_at: dict[str, float] = {}  # when to start a failed robot's run again (time.monotonic)
         self._print_lock = threading.Lock()
         self._status_written: dict | None = None
 
@@ -117,6 +122,7 @@ class Serve:
             self._present[robot] = present
             if present and not was:
                 self.say(f"robot {robot} appeared")
+                self._retry_at.pop(robot, None)
                 if robot not in self._active:
                     self._guarded(robot, "start a run", self._start, robot)
             elif was and not present:
@@ -124,11 +130,32 @@ class Serve:
         for robot, run in list(self._active.items()):
             if run.process.poll() is not None:
                 del self._active[robot]
-                record = self._guarded(robot, "settle its run", self._finish, run) or {}
+                record = self._guarded(robot, "settle its run", self._finish, run) or {"state": "failed"}
                 if record.get("superseded_by") and self._present.get(robot):
                     self.say(f"robot {robot}: the agent restarted (capture {record['superseded_by']}); following it")
                     self._guarded(robot, "start a run", self._start, robot)
+                elif record.get("state") == "complete":
+                    self._failures.pop(robot, None)
+                elif record.get("state") == "failed":
+                    self._schedule_retry(robot)
+        now = time.monotonic()
+        for robot, due in list(self._retry_at.items()):
+            if now >= due:
+                del self._retry_at[robot]
+                if self._present.get(robot) and robot not in self._active:
+                    self.say(f"robot {robot}: starting its run again")
+                    self._guarded(robot, "start a run", self._start, robot)
         self._guarded("-", "write serve.json", self._write_service_status)
+
+    def _schedule_retry(self, robot: str) -> None:
+        """A run of `robot` failed: start it again later, if it is still there (see ServeConfig.retry_initial_s)."""
+        failures = self._failures[robot] = self._failures.get(robot, 0) + 1
+        if not self.config.retry_initial_s or not self._present.get(robot):
+            return
+        delay = min(self.config.retry_initial_s * 2 ** (failures - 1), self.config.retry_max_s)
+        self._retry_at[robot] = time.monotonic() + delay
+        self.say(f"robot {robot}: {failures} failed run{'s' if failures > 1 else ''} in a row; "
+                 f"trying again in {delay:g} s while it is announced")
 
     def _guarded(self, robot: str, what: str, action, *args):
         """`action(*args)`; an error is said and logged, never allowed to stop the service (the other robots)."""
@@ -213,7 +240,7 @@ class Serve:
             self.say(f"robot {run.robot}: no capture arrived ({status.get('problem') or describe_exit(code)}); "
                      f"{run.run_dir} removed (it held nothing)")
             _remove_empty_run(run.run_dir)
-            return {}
+            return {"state": "empty"}  # the robot sent nothing to follow: its next appearance starts a run
         run.run_dir.mkdir(parents=True, exist_ok=True)
         if run.log_lines:  # it ended before making its directory: keep what it said
             (run.run_dir / "live.log").write_text("".join(run.log_lines), encoding="utf-8")

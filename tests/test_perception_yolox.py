@@ -280,6 +280,35 @@ def test_rgbd_segments_skip_claimed_pixels_and_detector_segmenter():
     assert rest[0].mask.sum() > 0.8 * (frame.depth_m == 3.0).sum()
 
 
+def _screen_on_wall():
+    """A 60 x 40 px screen 2.0 m away on a wall at 2.2 m, joined by a 4 px depth ramp (a bezel's
+    slope): no step between neighbours is a depth edge, so only the depth band can part them."""
+    u, v = np.meshgrid(np.arange(160, dtype=float), np.arange(120, dtype=float))
+    outside = np.maximum(np.maximum(50 - u, u - 109), np.maximum(40 - v, v - 79)).clip(0, 4)  # px beyond the screen
+    depth = 2.0 + 0.2 * outside / 4
+    return _frame(np.full((120, 160, 3), 200, np.uint8), depth), outside == 0
+
+
+@pytest.mark.parametrize("label, thin", [("tv", True), ("laptop", True), ("suitcase", False)])
+def test_a_thin_class_keeps_its_surface_and_not_the_wall_it_hangs_on(label, thin):
+    frame, screen = _screen_on_wall()
+
+    class OneBox:
+        def detect(self, rgb):
+            return [BoxDetection((40.0, 30.0, 120.0, 90.0), 0.9, yolox.COCO_CLASSES.index(label))]
+
+    refine = DepthRefineConfig(edges=EdgeConfig(normal_edge_deg=0.0), color_edge_lab=0.0)
+    segmenter = DetectorSegmenter(DetectorSegmenterConfig(refine=refine), detector=OneBox())
+    assert not depth_edges(frame.depth_m, refine.edges, K)[30:90, 40:120].any()
+    (det,) = segmenter.segment(frame)
+    wall_in_box = (~screen)[30:90, 40:120].sum()
+    if thin:  # the screen, the ramp's first few cm, no wall
+        assert det.mask[screen].all() and (det.mask & ~screen).sum() < 0.5 * wall_in_box
+        assert (frame.depth_m[det.mask] <= 2.0 + refine.min_band_m + 1e-6).all()
+    else:  # the default band (1.5 x the box's metric size) takes the wall too: the control
+        assert det.mask[screen].all() and (det.mask & ~screen).sum() == wall_in_box
+
+
 def test_exclusive_masks_give_shared_pixels_to_the_smaller_mask():
     table = np.zeros((40, 60), dtype=bool)
     table[10:40, :] = True

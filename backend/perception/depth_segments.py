@@ -346,6 +346,10 @@ class DetectorSegmenterConfig:
     them, such as an endpoint VLM). Off by default: the CPU captioner names none of them, and on the
     7-Scenes kitchen they made 17 of 29 nodes "unknown", split labelled objects into unnamed pieces
     (1.69 nodes per object against 1.12) and fused into a 2.7 m blob, for the same recall."""
+    thin_classes: list[str] = field(default_factory=lambda: ["tv", "laptop", "book", "keyboard", "cell phone", "remote"])
+    """Detector classes that are slabs (thin whatever their width): their mask keeps only
+    refine.min_band_m around the seed depth, not band_factor x the box's size, so the wall a
+    screen hangs on or the table a laptop lies on does not join it."""
     exclusive_masks: bool = True
     """A pixel covered by several refined masks goes to the smallest one (see `make_masks_exclusive`)."""
     min_kept_fraction: float = 0.3
@@ -384,8 +388,10 @@ class DetectorSegmenter(Segmenter):
             box_edges = edges | color_edges(frame.rgb, self.config.refine.color_edge_lab)
         up = frame.T_map_camera.matrix()[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the map is z up
         refined = []
+        thin = replace(self.config.refine, band_factor=0.0)
         for box in self.detector.detect(frame.rgb):
-            mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics, self.config.refine, up)
+            refine = thin if box.label in self.config.thin_classes else self.config.refine
+            mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics, refine, up)
             if mask is not None:
                 refined.append((box, mask))
             else:

@@ -2,6 +2,11 @@
 # done only without --dry-run ($dry_run), under the prefix $root, and only when something differs.
 # shellcheck shell=bash
 
+die() { echo "setup.sh: $*" >&2; exit 2; }
+
+# A robot, operator or backend name: make_certs.py's rule (also a Zenoh key chunk).
+name_ok() { [[ "$1" =~ ^[a-z0-9][a-z0-9_-]{0,62}$ ]]; }
+
 # Run a command, or only print it under --dry-run.
 run() {
     echo "+ $*"

@@ -41,7 +41,9 @@ options:
 EOF
 }
 
-die() { echo "setup.sh: $*" >&2; exit 2; }
+# die, name_ok, run, put, put_once, make_dir
+# shellcheck source=deploy/setup_lib.sh
+source "$here/../setup_lib.sh"
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -65,12 +67,8 @@ done
 [[ "$ch110_serial" =~ ^[A-Za-z0-9_.-]*$ ]] || die "--ch110-serial '$ch110_serial' has characters a USB serial does not"
 [ -z "$root" ] || [ -d "$root" ] || [ "$dry_run" = 1 ] || die "--root '$root' is not a directory"
 { [ -z "$robot" ] && [ -z "$router" ]; } || { [ -n "$robot" ] && [ -n "$router" ]; } || die "give --robot and --router together"
-[ -z "$robot" ] || [[ "$robot" =~ ^[a-z0-9][a-z0-9_-]{0,62}$ ]] || die "--robot '$robot': lowercase letters, digits, '_', '-'"
+[ -z "$robot" ] || name_ok "$robot" || die "--robot '$robot': lowercase letters, digits, '_', '-'"
 [ -z "$router" ] || [[ "$router" =~ ^[A-Za-z0-9.-]+:[0-9]{1,5}$ ]] || die "--router '$router' is not HOST:PORT"
-
-# run, put, put_once, make_dir
-# shellcheck source=deploy/setup_lib.sh
-source "$here/../setup_lib.sh"
 
 # 1. Packages and the agent.
 if [ "$do_install" = 1 ]; then

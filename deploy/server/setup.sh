@@ -43,8 +43,9 @@ options:
 EOF
 }
 
-die() { echo "setup.sh: $*" >&2; exit 2; }
-name_ok() { [[ "$1" =~ ^[a-z0-9][a-z0-9_-]{0,62}$ ]]; }  # make_certs.py's rule (also a Zenoh key chunk)
+# die, name_ok, run, put, put_once, make_dir
+# shellcheck source=deploy/setup_lib.sh
+source "$here/../setup_lib.sh"
 
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -73,10 +74,6 @@ for name in "${robots[@]}" "${operators[@]}" "$backend"; do
 done
 [[ "$extras" =~ ^[a-z,]+$ ]] || die "--extras '$extras' is not a comma-separated list of extras"
 [ -z "$root" ] || [ -d "$root" ] || [ "$dry_run" = 1 ] || die "--root '$root' is not a directory"
-
-# run, put, put_once, make_dir
-# shellcheck source=deploy/setup_lib.sh
-source "$here/../setup_lib.sh"
 
 yaml_list() { local IFS=,; echo "[$*]"; }
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -45,12 +46,22 @@ class BareAgent:
         self.session.close()
 
 
-def follow(config: LiveSourceConfig):
+@contextmanager
+def following(config: LiveSourceConfig, port: int):
+    """(source, delivered messages, the consumer thread, the agent), once the source sees the
+    agent; both are closed on the way out (the source's snapshot stays readable)."""
     source = ZenohLiveSource(config).start()
     got: list = []
     thread = threading.Thread(target=lambda: got.extend(source), daemon=True)
     thread.start()
-    return source, got, thread
+    agent = BareAgent(port)
+    try:
+        assert wait_until(lambda: source.snapshot().robot_present, 5)
+        time.sleep(0.3)  # the source's subscriber reaching the agent's session
+        yield source, got, thread, agent
+    finally:
+        agent.close()
+        source.close()
 
 
 @pytest.fixture
@@ -61,11 +72,7 @@ def port():
 def test_a_restarted_agent_ends_the_old_capture_as_superseded(port):
     config = LiveSourceConfig(robot=ROBOT, zenoh=listening(port), reorder_window_s=0.05, superseded_after_s=1.0,
                               end_query_interval_s=0.2)
-    source, got, thread = follow(config)
-    agent = BareAgent(port)
-    try:
-        assert wait_until(lambda: source.snapshot().robot_present, 5)
-        time.sleep(0.3)
+    with following(config, port) as (source, got, thread, agent):
         for seq in range(5):
             agent.put(1, seq)
         assert wait_until(lambda: len(got) == 5, 5)
@@ -79,9 +86,6 @@ def test_a_restarted_agent_ends_the_old_capture_as_superseded(port):
             seq += 1
             thread.join(0.1)
         assert not thread.is_alive(), "the old capture's stream never ended"
-    finally:
-        agent.close()
-        source.close()
     stats = source.snapshot()
     assert [m.seq for m in got] == list(range(5)) and all(m.data.startswith(b"1:") for m in got)
     assert stats.capture_id == 1 and stats.superseded_by == 2
@@ -91,11 +95,7 @@ def test_a_restarted_agent_ends_the_old_capture_as_superseded(port):
 def test_ignored_captures_are_never_followed(port):
     config = LiveSourceConfig(robot=ROBOT, zenoh=listening(port), reorder_window_s=0.05,
                               ignore_captures=["0000000000000001"])
-    source, got, thread = follow(config)
-    agent = BareAgent(port)
-    try:
-        assert wait_until(lambda: source.snapshot().robot_present, 5)
-        time.sleep(0.3)
+    with following(config, port) as (source, got, thread, agent):
         for seq in range(5):
             agent.put(1, seq)  # a finished capture, still announced by a lingering agent
         agent.end(1)
@@ -104,9 +104,6 @@ def test_ignored_captures_are_never_followed(port):
         agent.end(2)
         thread.join(10)
         assert not thread.is_alive()
-    finally:
-        agent.close()
-        source.close()
     stats = source.snapshot()
     assert [m.data for m in got] == [b"2:0", b"2:1", b"2:2"]
     assert stats.capture_id == 2 and stats.complete and stats.ignored_capture == 6  # 5 messages and an end

@@ -375,6 +375,7 @@ class DetectorSegmenter(Segmenter):
 
             detector = YoloxDetector(self.config.yolox, models)
         self.detector = detector
+        self._thin_refine = replace(self.config.refine, band_factor=0.0)  # for thin_classes
         self._skipped: Counter = Counter()
 
     def skipped(self) -> Counter:
@@ -388,9 +389,8 @@ class DetectorSegmenter(Segmenter):
             box_edges = edges | color_edges(frame.rgb, self.config.refine.color_edge_lab)
         up = frame.T_map_camera.matrix()[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the map is z up
         refined = []
-        thin = replace(self.config.refine, band_factor=0.0)
         for box in self.detector.detect(frame.rgb):
-            refine = thin if box.label in self.config.thin_classes else self.config.refine
+            refine = self._thin_refine if box.label in self.config.thin_classes else self.config.refine
             mask = refine_box(frame.depth_m, box_edges, box.box_xyxy, frame.intrinsics, refine, up)
             if mask is not None:
                 refined.append((box, mask))

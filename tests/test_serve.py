@@ -27,7 +27,6 @@ import pytest
 pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
-from backend.ingest.sources import McapSource  # noqa: E402
 from backend.pipeline import BuildConfig  # noqa: E402
 from backend.router import RouterConfig, open_router  # noqa: E402
 from backend.serve.config import ServeConfig  # noqa: E402
@@ -35,17 +34,13 @@ from backend.serve.service import Serve  # noqa: E402
 from shared.sim.pipeline import SimConfig, run_sim  # noqa: E402
 from shared.stream import StreamAttachment  # noqa: E402
 from shared.zenoh_session import ZenohConfig, open_session  # noqa: E402
+from tests.capture_compare import first_difference, messages  # noqa: E402
 from tests.pki_util import REPO, make_pki, tls, tls_flags  # noqa: E402
 from tests.sim_util import simulated_build  # noqa: E402
 from tests.zenoh_util import free_tcp_port, wait_until  # noqa: E402
 
 ROBOTS = ("alpha", "beta", "gamma")
 """alpha and beta stream to the end; gamma is killed mid-run."""
-
-
-def messages(capture: Path) -> list[tuple[int, str, int, bytes]]:
-    with McapSource(capture) as source:
-        return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
 
 
 def client(endpoint: str, pki: Path | None, who: str = "") -> ZenohConfig:
@@ -134,20 +129,29 @@ def test_two_robots_complete_through_the_mtls_router_while_a_third_is_killed_mid
         stream = json.loads((run / "stream.json").read_text())
         assert stream["complete"] and stream["lost"] == []
         assert stream["unauthenticated"] == stream["other_capture"] == stream["bad_samples"] == stream["conflicts"] == 0
-        assert messages(run / "capture") == messages(tmp_path / f"robot-{robot}/capture")
+        assert not first_difference(messages(run / "capture"), messages(tmp_path / f"robot-{robot}/capture"))
         assert json.loads((run / "graph.json").read_text())["nodes"]
 
     gamma_status = run_status(config.runs, "gamma")
     assert gamma_status["state"] == "incomplete" and "went away" in gamma_status["problem"]
     gamma_run = next((config.runs / "gamma").iterdir())
-    kept = messages(gamma_run / "capture")
+    kept = {m[0]: m for m in messages(gamma_run / "capture")}
     # The killed agent's own file lacks its summary; its complete chunks are what recover keeps.
     from shared.capture.recover import recover
 
     recover(tmp_path / "robot-gamma/capture", None, tmp_path / "gamma-recovered")
-    on_robot = messages(tmp_path / "gamma-recovered/capture")
-    common = min(len(kept), len(on_robot))
-    assert len(kept) > 300 and common > 0 and kept[:common] == on_robot[:common]
+    on_robot = {m[0]: m for m in messages(tmp_path / "gamma-recovered/capture")}
+    assert len(kept) > 300 and len(on_robot) > 300
+    # Whatever the service kept is exactly what the robot recorded (its last chunk may be
+    # missing from the robot's recovered file, since the kill cut it short) ...
+    assert not [seq for seq in kept.keys() & on_robot.keys() if kept[seq] != on_robot[seq]]
+    # ... and what it lacks of the robot's file, up to the last message it kept, is in a range it
+    # reported lost: the robot died before those messages could be backfilled.
+    lost = json.loads((gamma_run / "stream.json").read_text())["lost"]
+    missing = [seq for seq in on_robot.keys() - kept.keys() if seq < max(kept)]
+    unreported = [seq for seq in missing if not any(r["first_seq"] <= seq <= r["last_seq"] for r in lost)]
+    assert not unreported, f"{len(unreported)} messages missing but not reported lost, first {min(unreported)}"
+    assert all("went away" in r["reason"] for r in lost), lost
     assert (gamma_run / "live.log").read_text()
     assert "robot gamma: run" in said.getvalue() and "incomplete" in said.getvalue()
 
@@ -213,7 +217,7 @@ def test_a_robot_away_too_long_is_marked_then_received_whole_when_it_returns_and
     first, second, third, fourth = (json.loads((r / "status.json").read_text()) for r in runs)
     assert first["state"] == "incomplete" and first["continued_in"] == str(runs[1])
     assert second["state"] == "complete" and second["capture"] == first["capture"]
-    assert messages(runs[1] / "capture") == messages(tmp_path / "robot-1/capture")
+    assert not first_difference(messages(runs[1] / "capture"), messages(tmp_path / "robot-1/capture"))
     stream = json.loads((runs[1] / "stream.json").read_text())
     assert stream["received_backfill"] > 0 and stream["complete"]
     assert third["state"] == "incomplete" and "agent restarted" in third["problem"]

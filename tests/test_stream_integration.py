@@ -9,28 +9,22 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
 from backend.graph.scene_graph import SceneGraph
-from backend.ingest.sources import McapSource
 from backend.live import LiveConfig, run_live
 from backend.pipeline import BuildConfig, build_graph
 from edge_agent.config import AgentConfig
 from edge_agent.run import run_agent
 from shared.sim.pipeline import SimConfig, run_sim
 from shared.zenoh_session import ZenohConfig, open_session
+from tests.capture_compare import first_difference, messages
 from tests.sim_util import simulated_build
 from tests.zenoh_util import free_tcp_port
 
 ROBOT = "scout-it"
 CUT_S = 3.0
-
-
-def messages(capture: Path) -> list[tuple[int, str, int, bytes]]:
-    with McapSource(capture) as source:
-        return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
 
 
 @pytest.mark.slow
@@ -81,7 +75,7 @@ def test_a_link_cut_mid_run_loses_nothing_and_the_live_graph_equals_the_offline_
     assert result.complete
     stats = result.stream
     assert stats.received_backfill > 0  # the cut really lost messages, and backfill brought them back
-    assert messages(result.capture) == messages(captured[0].capture_dir)
+    assert not first_difference(messages(result.capture), messages(captured[0].capture_dir))
 
     offline = build_graph(simulated_build(BuildConfig(capture=captured[0].capture_dir, out=tmp_path / "offline"), frame_stride=5))
     live_graph = SceneGraph.load(tmp_path / "live" / "graph.json")

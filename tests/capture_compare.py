@@ -1,0 +1,34 @@
+"""Test helper (not a double): reads a capture's messages and compares two captures briefly.
+
+A capture holds tens of megabytes; pytest's own diff of two such lists runs for many minutes
+(difflib), so a failed comparison here names the first message that differs instead.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from backend.ingest.sources import McapSource
+
+Message = tuple[int, str, int, bytes]
+"""(seq, topic, log time in ns, serialized data)."""
+
+
+def messages(capture: Path) -> list[Message]:
+    with McapSource(capture) as source:
+        return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
+
+
+def describe(message: Message) -> str:
+    seq, topic, log_time_ns, data = message
+    return f"seq {seq} {topic} at {log_time_ns} ns, {len(data)} bytes"
+
+
+def first_difference(got: list[Message], expected: list[Message]) -> str:
+    """'' when the two lists are equal; otherwise a line naming the first difference."""
+    for index, (a, b) in enumerate(zip(got, expected)):
+        if a != b:
+            return f"message {index} differs: got {describe(a)}, expected {describe(b)}"
+    if len(got) != len(expected):
+        return f"got {len(got)} messages, expected {len(expected)}"
+    return ""

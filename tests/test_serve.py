@@ -151,7 +151,9 @@ def test_two_robots_complete_through_the_mtls_router_while_a_third_is_killed_mid
     missing = [seq for seq in on_robot.keys() - kept.keys() if seq < max(kept)]
     unreported = [seq for seq in missing if not any(r["first_seq"] <= seq <= r["last_seq"] for r in lost)]
     assert not unreported, f"{len(unreported)} messages missing but not reported lost, first {min(unreported)}"
-    assert all("went away" in r["reason"] for r in lost), lost
+    # Both ways of losing them say the robot was gone: killed while recording, or while lingering
+    # for backfill after its end of capture.
+    assert all("robot gamma" in r["reason"] and "gone for" in r["reason"] for r in lost), lost
     assert (gamma_run / "live.log").read_text()
     assert "robot gamma: run" in said.getvalue() and "incomplete" in said.getvalue()
 

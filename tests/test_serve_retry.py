@@ -51,7 +51,8 @@ def test_a_failed_run_is_started_again_with_a_doubling_wait_while_the_robot_is_a
 def test_with_retry_off_a_failed_run_waits_for_the_robots_next_appearance(tmp_path):
     service, said = serve(tmp_path, retry_initial_s=0.0)
     service._events.append(("scout", True))
-    assert step_until(service, lambda: "failed" in said.getvalue()), said.getvalue()
+    # (The run's path holds the test's name, "..._a_failed_...": match the line that says it failed.)
+    assert step_until(service, lambda: "failed: the run's process ended" in said.getvalue()), said.getvalue()
     until = time.monotonic() + 1.0
     while time.monotonic() < until:
         service.step()

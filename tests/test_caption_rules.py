@@ -132,6 +132,14 @@ def test_part_whole_pairs():
     assert LEX.whole_of("books", ["bookcase"], include_contents=True) == "bookcase"
 
 
+def test_which_names_can_be_parts():
+    assert not LEX.can_be_part("a wooden chair") and not LEX.can_be_part("cup") and not LEX.can_be_part("dining table")
+    assert LEX.can_be_part("drawer") and LEX.can_be_part("a fridge handle") and LEX.can_be_part("cabinet door")
+    assert LEX.can_be_part("door")  # broader than a part (cabinet door)
+    assert LEX.can_be_part("tv")  # narrower than one (a laptop's screen)
+    assert LEX.can_be_part("object") and LEX.can_be_part("flange bracket")  # nothing says they cannot be
+
+
 def test_malformed_lexicon_data_is_refused():
     data = yaml.safe_load(LEXICON_PATH.read_text())
     duplicate = {**data, "concepts": data["concepts"] + [{"name": "settee"}]}

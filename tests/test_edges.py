@@ -122,6 +122,21 @@ def test_a_drawer_front_thickened_by_depth_noise_is_still_part_of_its_cabinet():
     assert JUDGE.relate(crate, cabinet).relation != "a part of b"
 
 
+def test_a_chair_pushed_flush_against_a_table_is_no_part_of_it_but_a_drawer_there_is():
+    """The 7-Scenes kitchen's chairs as fused: a slab 10 cm thick of seat and back, flush with the
+    table's long side below its top and touching it. Geometry alone calls that a part, as it
+    would a drawer front; the chair's caption names a whole thing, so the rule does not fire."""
+    table = summary(1, table_top_and_legs(), "dining table")
+    seat_points = box_surface([0.3, 0.7, 0.38], [0.8, 0.8, 0.72], spacing=0.01)  # up to the top's underside
+    chair, unnamed, drawer = summary(2, seat_points, "chair"), summary(2, seat_points, "object"), summary(2, seat_points, "drawer")
+    geometry_only = GeometricRelationJudge(GeometricRuleConfig(named_wholes_are_not_parts=False))
+    assert geometry_only.relate(chair, table).relation == "a part of b"  # what the chairs came out as
+    assert JUDGE.relate(chair, table).relation == "near"
+    assert JUDGE.relate(table, chair).relation == "near"  # either way round
+    assert JUDGE.relate(unnamed, table).relation == "a part of b"  # an abstention leaves it to the geometry
+    assert JUDGE.relate(drawer, table).relation == "a part of b"
+
+
 def test_thin_item_lying_on_a_counter_by_its_front_edge_is_on_not_part_of():
     counter = summary(1, box_surface([0.0, 0.0, 0.0], [1.0, 0.6, 0.9]))
     remote = summary(2, box_surface([0.3, 0.54, 0.9], [0.5, 0.59, 0.92], spacing=0.005))

@@ -4,8 +4,9 @@
 from the two objects' map-frame points and axis-aligned boxes, z up. The rules, tried in this
 order (the first that holds wins, a before b at each step):
 
-1. part of: a is a thin attachment on a vertical face of b. Along a horizontal axis, the middle
-   of a's points (`part_core_percentiles`: depth noise spreads a thin front into a slab) lies
+1. part of: a is a thin attachment on a vertical face of b, and a's caption does not name a
+   whole thing (`named_wholes_are_not_parts`: a chair pushed against a table is no part of it).
+   Along a horizontal axis, the middle of a's points (`part_core_percentiles`: depth noise spreads a thin front into a slab) lies
    within `flush_tolerance_m` of one of b's side faces (b's `bottom_percentile` or
    `top_percentile` along that axis; outside it like a handle standing off a fridge door, or
    just inside it like a drawer front set into a desk), that middle is at most
@@ -54,6 +55,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
+from backend.semantics.lexicon import can_be_part
 from backend.types import ObjectSummary, RelationAnswer, RelationJudge
 from shared.errors import ConfigError
 
@@ -100,6 +102,12 @@ class GeometricRuleConfig:
     """For "a part of b", a's thickness across b's face and its place against it are measured between
     these percentiles of a's points: depth noise and drift thicken a thin front seen from a few
     metres into a slab 20-30 cm deep (the office's filing-cabinet drawers), its middle half stays thin."""
+
+    named_wholes_are_not_parts: bool = True
+    """A node whose caption the lexicon knows as a whole thing, never listed as a part of anything
+    (a chair, a cup: `Lexicon.can_be_part`), is never called a part of another, however flush it
+    stands against it: on the 7-Scenes kitchen two chairs pushed against the table's side came
+    out "part of" it. Unknown captions and abstentions are left to the geometry."""
 
     def __post_init__(self) -> None:
         low, high = self.part_core_percentiles
@@ -192,7 +200,9 @@ class GeometricRelationJudge(RelationJudge):
         small, large = sorted((body_a.points, body_b.points), key=len)
         # Beyond the reach every rule fails, so the search may stop there (inf = farther).
         distance = cloud_distance(small, large, bound=max(reach, self.config.contact_distance_m), tree_b=cKDTree(large))
-        for first, second, forward in ((body_a, body_b, True), (body_b, body_a, False)):
+        for first, second, forward, caption in ((body_a, body_b, True, a.caption), (body_b, body_a, False, b.caption)):
+            if self.config.named_wholes_are_not_parts and not can_be_part(caption):
+                continue
             reason = self._part_of(first, second, distance)
             if reason:
                 return RelationAnswer("a part of b" if forward else "b part of a", reason)

@@ -27,6 +27,7 @@ handled in four steps:
    of an office chair, a drawer listed for a desk is part of "a table"); `occludes_whole` adds
    contents that hide their container ("books" for a bookcase), which caption merging treats
    like parts (the paper's part-whole rule) and the edge stage must not (books are "in" it).
+   `can_be_part` is False for a known name that is no part of anything (a chair, a cup).
 """
 
 from __future__ import annotations
@@ -318,6 +319,16 @@ class Lexicon:
         """True when `part` names a part of what `whole` names ("fridge handle", "refrigerator")."""
         return self._listed_for(self._parts, part, whole)
 
+    def can_be_part(self, caption: str) -> bool:
+        """False only for a known name that the part-whole table never lists as a part, nor a name
+        broader or narrower than one: a chair or a cup is a whole thing. Unknown names and
+        abstentions are True (nothing says they cannot be)."""
+        phrase = self.parse(caption)
+        if not phrase.known:
+            return True
+        name = phrase.canonical
+        return any(self._is_broader_or_equal(part, name) or self._is_broader_or_equal(name, part) for part in self._parts)
+
     def occludes_whole(self, name: str, whole: str) -> bool:
         """A part of `whole`, or contents that fill it and can hide it from view ("books", "bookcase")."""
         return self._listed_for(self._parts, name, whole) or self._listed_for(self._contents, name, whole)
@@ -376,3 +387,7 @@ def is_part_of(part: str, whole: str) -> bool:
 
 def whole_of(part: str, candidates: Iterable[str], include_contents: bool = False) -> Optional[str]:
     return default_lexicon().whole_of(part, candidates, include_contents)
+
+
+def can_be_part(caption: str) -> bool:
+    return default_lexicon().can_be_part(caption)

@@ -4,20 +4,19 @@
 from the two objects' map-frame points and axis-aligned boxes, z up. The rules, tried in this
 order (the first that holds wins, a before b at each step):
 
-1. part of: a is a thin attachment on a vertical face of b, and a's caption does not name a
-   whole thing (`named_wholes_are_not_parts`: a chair pushed against a table is no part of it).
-   Along a horizontal axis, the middle of a's points (`part_core_percentiles`: depth noise spreads a thin front into a slab) lies
-   within `flush_tolerance_m` of one of b's side faces (b's `bottom_percentile` or
-   `top_percentile` along that axis; outside it like a handle standing off a fridge door, or
-   just inside it like a drawer front set into a desk), that middle is at most
-   `part_thickness_ratio` as thick as b's box along that axis, a's extent along the two other
-   axes (between the same percentiles) lies within b's box (expanded by the tolerance), a
-   reaches below b's top (it hangs on the side
-   rather than lying on the top near an edge), and a's points touch b's (within the contact
-   distance). Limits: an attachment on top of b (a lamp's shade) or one that sticks out beyond
-   b's outline is not found; a thin, separate object pushed flush against a cabinet's side (a
-   tray leaning on it) is called a part. Order matters: a drawer front is also mostly inside a
-   desk's box, so part-of is tried before containment.
+1. part of: a is a thin attachment on a vertical face of b, and a's caption does not name a whole
+   thing (`named_wholes_are_not_parts`: a chair pushed against a table is no part of it). Along a
+   horizontal axis, the middle of a's points (`part_core_percentiles`: depth noise spreads a thin
+   front into a slab) lies within `flush_tolerance_m` of one of b's side faces (b's
+   `bottom_percentile` or `top_percentile` along that axis; outside it like a handle standing off a
+   fridge door, or just inside it like a drawer front set into a desk), that middle is at most
+   `part_thickness_ratio` as thick as b's box along that axis, a's extent along the two other axes
+   (between the same percentiles) lies within b's box (expanded by the tolerance), a reaches below
+   b's top (it hangs on the side rather than lying on the top near an edge), and a's points touch
+   b's (within the contact distance). Limits: an attachment on top of b (a lamp's shade) or one
+   that sticks out beyond b's outline is not found; a thin, separate object pushed flush against a
+   cabinet's side (a tray leaning on it) is called a part. Order matters: a drawer front is also
+   mostly inside a desk's box, so part-of is tried before containment.
 2. in: at least `inside_fraction` of a's points lie in b's box (grown by the flush tolerance
    sideways and downwards, not upwards), b's box is at least `container_volume_ratio` times a's,
    and a is supported by b's points (rule 3's support test without the footprint requirement)

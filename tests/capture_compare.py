@@ -24,10 +24,14 @@ def describe(message: Message) -> str:
     return f"seq {seq} {topic} at {log_time_ns} ns, {len(data)} bytes"
 
 
-def first_difference(got: list[Message], expected: list[Message]) -> str:
-    """'' when the two lists are equal; otherwise a line naming the first difference."""
+def first_difference(got: list[Message], expected: list[Message], compare_seq: bool = True) -> str:
+    """'' when the two lists are equal; otherwise a line naming the first difference.
+
+    compare_seq=False compares topic, log time and data only (a kept capture renumbers its
+    messages from 0, so after a lost range its numbers are not the robot's).
+    """
     for index, (a, b) in enumerate(zip(got, expected)):
-        if a != b:
+        if (a if compare_seq else a[1:]) != (b if compare_seq else b[1:]):
             return f"message {index} differs: got {describe(a)}, expected {describe(b)}"
     if len(got) != len(expected):
         return f"got {len(got)} messages, expected {len(expected)}"

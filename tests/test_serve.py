@@ -135,22 +135,23 @@ def test_two_robots_complete_through_the_mtls_router_while_a_third_is_killed_mid
     gamma_status = run_status(config.runs, "gamma")
     assert gamma_status["state"] == "incomplete" and "went away" in gamma_status["problem"]
     gamma_run = next((config.runs / "gamma").iterdir())
-    kept = {m[0]: m for m in messages(gamma_run / "capture")}
+    kept = messages(gamma_run / "capture")
     # The killed agent's own file lacks its summary; its complete chunks are what recover keeps.
     from shared.capture.recover import recover
 
-    recover(tmp_path / "robot-gamma/capture", None, tmp_path / "gamma-recovered")
-    on_robot = {m[0]: m for m in messages(tmp_path / "gamma-recovered/capture")}
+    recovery = recover(tmp_path / "robot-gamma/capture", None, tmp_path / "gamma-recovered")
+    assert not any(f.chunks_skipped for f in recovery.files)  # so a message's index is its stream seq
+    on_robot = messages(tmp_path / "gamma-recovered/capture")
     assert len(kept) > 300 and len(on_robot) > 300
-    # Whatever the service kept is exactly what the robot recorded (its last chunk may be
-    # missing from the robot's recovered file, since the kill cut it short) ...
-    assert not [seq for seq in kept.keys() & on_robot.keys() if kept[seq] != on_robot[seq]]
-    # ... and what it lacks of the robot's file, up to the last message it kept, is in a range it
-    # reported lost: the robot died before those messages could be backfilled.
+    # A kept capture is numbered from 0 without holes (sources.McapSource), so it is compared
+    # with the robot's file less the ranges stream.json reports lost: the robot died before
+    # those could be backfilled. Each side may run on past the other (the kill cut the robot's
+    # last chunk short; the service may have given up on a gap and stopped before the robot's end).
     lost = json.loads((gamma_run / "stream.json").read_text())["lost"]
-    missing = [seq for seq in on_robot.keys() - kept.keys() if seq < max(kept)]
-    unreported = [seq for seq in missing if not any(r["first_seq"] <= seq <= r["last_seq"] for r in lost)]
-    assert not unreported, f"{len(unreported)} messages missing but not reported lost, first {min(unreported)}"
+    expected = [m for m in on_robot if not any(r["first_seq"] <= m[0] <= r["last_seq"] for r in lost)]
+    common = min(len(kept), len(expected))
+    assert common > 300, (len(kept), len(expected), lost)
+    assert not first_difference(kept[:common], expected[:common], compare_seq=False), lost
     # Both ways of losing them say the robot was gone: killed while recording, or while lingering
     # for backfill after its end of capture.
     assert all("robot gamma" in r["reason"] and "gone for" in r["reason"] for r in lost), lost

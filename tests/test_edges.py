@@ -137,6 +137,25 @@ def test_a_chair_pushed_flush_against_a_table_is_no_part_of_it_but_a_drawer_ther
     assert JUDGE.relate(drawer, table).relation == "a part of b"
 
 
+def test_a_chair_back_rising_behind_a_tables_edge_is_near_it_not_on_it():
+    """The 7-Scenes chairs pushed under the table, as fused: only the top 20 cm of each back shows,
+    straddling the table top at its far edge. A few of the table's points under the back sit at
+    the back's bottom (the top's edge face), so the support test alone finds it resting there;
+    but the table's top runs through the back's height, so it is near the table, not on it."""
+    top = box_surface([0.0, 0.0, 0.72], [1.2, 0.8, 0.75], skip=("-z",))  # seen from above: top and edges
+    table = summary(1, top, "dining table")
+    back = summary(2, box_surface([0.4, 0.78, 0.70], [0.8, 0.83, 0.9]), "chair")
+    no_crossing_test = GeometricRelationJudge(GeometricRuleConfig(max_crossing_fraction=1.0))
+    assert no_crossing_test.relate(back, table).relation == "a on b"  # what the chairs came out as
+    answer = JUDGE.relate(back, table)
+    assert answer.relation == "near", answer.reason
+    # Controls: a box standing on the same table top is on it, and says how little of the table
+    # lay within its height.
+    box = summary(3, box_surface([0.4, 0.3, 0.75], [0.6, 0.5, 0.95]), "box")
+    answer = JUDGE.relate(box, table)
+    assert answer.relation == "a on b" and "0% of 1's points under it within its height" in answer.reason, answer.reason
+
+
 def test_thin_item_lying_on_a_counter_by_its_front_edge_is_on_not_part_of():
     counter = summary(1, box_surface([0.0, 0.0, 0.0], [1.0, 0.6, 0.9]))
     remote = summary(2, box_surface([0.3, 0.54, 0.9], [0.5, 0.59, 0.92], spacing=0.005))

@@ -34,7 +34,12 @@ order (the first that holds wins, a before b at each step):
 3. on: a rests on b: the bottom of a (its `bottom_percentile` z) is within `support_gap_m` of
    the top of b's points under a's footprint (their `top_percentile` z, among those not above
    a's bottom + the gap), a's and b's footprints overlap by `footprint_overlap` of a's
-   footprint, and at least `above_fraction` of a's points are above b's supporting top.
+   footprint, at least `above_fraction` of a's points are above b's supporting top, and b does
+   not pass through a: at most `max_crossing_fraction` of b's points under a's footprint lie
+   within a's own height (above a's bottom + the gap, up to a's top). Without that test, a chair
+   pushed under the 7-Scenes table, whose back's top is all that shows above the far edge, rested
+   on a few of the table's lower points there and came out "on" it, while the table's top ran
+   through the chair's height. Rule 2's support test is the same one.
 4. near: the clouds come within the candidate threshold (backend.edges.candidates) but no rule
    above holds. The judge is given that threshold when it is built (the build's `edges` config and
    the mapping's delta_sample), so "near" reaches exactly as far as the candidate search.
@@ -79,6 +84,12 @@ class GeometricRuleConfig:
     """Smallest share of a's footprint (box, xy) that b's footprint must cover for "a on b"."""
     above_fraction: float = 0.8
     """Smallest share of a's points above b's supporting top (less the gap) for "a on b"."""
+    max_crossing_fraction: float = 0.5
+    """Largest share of b's points under a's footprint that may lie within a's own height (above
+    a's bottom + support_gap_m, up to a's top) for a to rest on b ("on", and "in"'s support test).
+    More than that, and b's surface runs through a rather than under it. On the 7-Scenes kitchen
+    the mugs and books on the table have 0.00-0.23 (misregistered depth of the mug in the table's
+    cloud), the two chairs pushed under it 0.91-0.98; 1 disables the test."""
     inside_fraction: float = 0.6
     """Smallest share of a's points inside b's box (grown by flush_tolerance_m, except upwards) for "a in b"."""
     container_volume_ratio: float = 3.0
@@ -115,7 +126,8 @@ class GeometricRuleConfig:
         for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
-        for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio"):
+        for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio",
+                     "max_crossing_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"GeometricRuleConfig.{name} must be in [0, 1], got {getattr(self, name)}")
         for name in ("bottom_percentile", "top_percentile"):
@@ -173,6 +185,8 @@ class _Support:
     n_points: int
     overlap: float
     above: float
+    crossing: float
+    """Share of b's points under a's footprint that lie within a's own height (see max_crossing_fraction)."""
 
 
 def _interval_gap(lo_a: float, hi_a: float, plane: float) -> float:
@@ -224,19 +238,24 @@ class GeometricRelationJudge(RelationJudge):
         bottom = float(np.percentile(a.points[:, 2], cfg.bottom_percentile))
         margin = cfg.footprint_margin_m
         xy = b.points[:, :2]
-        under = np.all((xy >= a.lo[:2] - margin) & (xy <= a.hi[:2] + margin), axis=1)
-        under &= b.points[:, 2] <= bottom + cfg.support_gap_m
+        footprint = np.all((xy >= a.lo[:2] - margin) & (xy <= a.hi[:2] + margin), axis=1)
+        z = b.points[:, 2]
+        under = footprint & (z <= bottom + cfg.support_gap_m)
         if np.count_nonzero(under) < cfg.min_support_points:
             return None
+        a_top = float(np.percentile(a.points[:, 2], cfg.top_percentile))
+        through = np.count_nonzero(footprint & (z > bottom + cfg.support_gap_m) & (z <= a_top))
+        crossing = through / (through + np.count_nonzero(under))
         top = float(np.percentile(b.points[under, 2], cfg.top_percentile))
         shared = np.maximum(0.0, np.minimum(a.hi[:2], b.hi[:2]) - np.maximum(a.lo[:2], b.lo[:2]))
         area_a = float(np.prod(np.maximum(a.extent[:2], 1e-6)))
         overlap = float(np.prod(shared)) / area_a
         above = float(np.mean(a.points[:, 2] >= top - cfg.support_gap_m))
-        return _Support(bottom, top, int(np.count_nonzero(under)), min(overlap, 1.0), above)
+        return _Support(bottom, top, int(np.count_nonzero(under)), min(overlap, 1.0), above, crossing)
 
     def _rests_on(self, support: _Support | None) -> bool:
-        return support is not None and abs(support.bottom - support.top) <= self.config.support_gap_m
+        return (support is not None and abs(support.bottom - support.top) <= self.config.support_gap_m
+                and support.crossing <= self.config.max_crossing_fraction)
 
     def _on(self, a: _Body, b: _Body) -> str:
         cfg = self.config
@@ -245,7 +264,8 @@ class GeometricRelationJudge(RelationJudge):
             return ""
         return (f"support: bottom of {a.id} at z={s.bottom:.3f} m rests on the top of {b.id} at z={s.top:.3f} m "
                 f"(gap {abs(s.bottom - s.top):.3f} <= {cfg.support_gap_m:.3f} m, {s.n_points} points under it), "
-                f"footprint overlap {s.overlap:.2f}, {s.above:.0%} of {a.id} above")
+                f"footprint overlap {s.overlap:.2f}, {s.above:.0%} of {a.id} above, "
+                f"{s.crossing:.0%} of {b.id}'s points under it within its height")
 
     def _inside(self, a: _Body, b: _Body) -> str:
         cfg = self.config

@@ -86,6 +86,26 @@ def test_twenty_builds_of_the_real_capture_with_twenty_plane_seeds_never_raise(k
         assert {"dining table", "chair", "cup"} <= captions, (seed, captions)
 
 
+@pytest.mark.slow  # two builds of the real kitchen, about 25 s
+def test_on_the_real_kitchen_nothing_is_on_a_chair_once_the_table_top_goes_back_to_the_table(
+        kitchen_capture, team_shared, tmp_path):
+    """The chairs pushed under the table: their boxes cover the strip of table top in front of
+    their backs, and exclusive masks gave that strip to the smaller mask, the chair's. Control:
+    with the step off, a chair node holds table top and a cup or a book is "on" it."""
+    def chair_supports(enabled: bool) -> list[str]:
+        config = kitchen_build_config(kitchen_capture, tmp_path / f"run-{enabled}", team_shared)
+        config.viz.enabled = False
+        config.perception.segmenter.supporter_surfaces.enabled = enabled
+        graph = build_graph(config).graph
+        caption = {n.id: n.caption for n in graph.nodes}
+        assert sum(c == "chair" for c in caption.values()) >= 2 and "dining table" in caption.values()
+        return [f"{caption[e.source]} on chair {e.target}" for e in graph.edges
+                if e.relation == "on" and caption[e.target] == "chair"]
+
+    assert chair_supports(False), "the control found nothing on a chair: the test no longer tests the step"
+    assert chair_supports(True) == []
+
+
 def frame_zero(team_shared: Path) -> PosedFrame:
     """7-Scenes frame 0 as the pipeline sees it (identity pose: the test reads crops, not the map)."""
     folder = team_shared / "data" / "7scenes-redkitchen"

@@ -20,7 +20,8 @@ import numpy as np
 from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception.base import Detection, Segmenter
-from backend.perception.support_plane import SupportPlaneConfig, cut_support_plane
+from backend.perception.support_plane import (SupporterSurfaceConfig, SupportPlaneConfig, cut_support_plane,
+                                              return_supporter_surfaces)
 from backend.perception.yolox import BoxDetection, YoloxConfig
 from shared.camera import CameraIntrinsics
 from shared.errors import ConfigError
@@ -350,6 +351,9 @@ class DetectorSegmenterConfig:
     """Detector classes that are slabs (thin whatever their width): their mask keeps only
     refine.min_band_m around the seed depth, not band_factor x the box's size, so the wall a
     screen hangs on or the table a laptop lies on does not join it."""
+    supporter_surfaces: SupporterSurfaceConfig = field(default_factory=SupporterSurfaceConfig)
+    """Before masks are made exclusive, a larger mask's level top goes back to it from the smaller
+    masks that took some of it (`return_supporter_surfaces`; its plane search: refine.support)."""
     exclusive_masks: bool = True
     """A pixel covered by several refined masks goes to the smallest one (see `make_masks_exclusive`)."""
     min_kept_fraction: float = 0.3
@@ -396,6 +400,10 @@ class DetectorSegmenter(Segmenter):
                 refined.append((box, mask))
             else:
                 self._skipped["detector box without a depth-coherent mask"] += 1
+        if self.config.supporter_surfaces.enabled and len(refined) > 1:
+            masks = return_supporter_surfaces([m for _, m in refined], frame.depth_m, frame.intrinsics, up,
+                                              self.config.refine.support, self.config.supporter_surfaces)
+            refined = [(box, mask) for (box, _), mask in zip(refined, masks)]
         if self.config.exclusive_masks:
             before = len(refined)
             refined = make_masks_exclusive(refined, self.config.min_kept_fraction)

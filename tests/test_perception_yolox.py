@@ -13,6 +13,7 @@ from backend import models
 from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception import yolox
+from backend.perception.mask_overlaps import make_masks_exclusive
 from backend.perception.support_plane import SupportPlaneConfig
 from backend.perception.depth_segments import (
     segment_extent,
@@ -24,7 +25,6 @@ from backend.perception.depth_segments import (
 
     depth_edges,
     dominant_depth_mode,
-    make_masks_exclusive,
     refine_box,
     rgbd_segments,
 )

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from backend.perception.depth_segments import make_masks_exclusive
-from backend.perception.support_plane import SupporterSurfaceConfig, SupportPlaneConfig, return_supporter_surfaces
+from backend.perception.mask_overlaps import make_masks_exclusive
+from backend.perception.mask_overlaps import SupporterSurfaceConfig, return_supporter_surfaces
+from backend.perception.support_plane import SupportPlaneConfig
 from shared.camera import CameraIntrinsics
 
 K = CameraIntrinsics(width=160, height=120, fx=150.0, fy=150.0, cx=79.5, cy=59.5)

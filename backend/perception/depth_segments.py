@@ -20,8 +20,8 @@ import numpy as np
 from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception.base import Detection, Segmenter
-from backend.perception.support_plane import (SupporterSurfaceConfig, SupportPlaneConfig, cut_support_plane,
-                                              return_supporter_surfaces)
+from backend.perception.mask_overlaps import SupporterSurfaceConfig, make_masks_exclusive, return_supporter_surfaces
+from backend.perception.support_plane import SupportPlaneConfig, cut_support_plane
 from backend.perception.yolox import BoxDetection, YoloxConfig
 from shared.camera import CameraIntrinsics
 from shared.errors import ConfigError
@@ -306,28 +306,6 @@ def segment_extent(frame: PosedFrame, mask: np.ndarray, max_pixels: int = 4000) 
     points = frame.intrinsics.backproject(us, vs, frame.depth_m[vs, us])
     lo, hi = np.percentile(points, [2.0, 98.0], axis=0)
     return float(np.max(hi - lo))
-
-
-def make_masks_exclusive(
-    refined: list[tuple[BoxDetection, np.ndarray]], min_kept_fraction: float
-) -> list[tuple[BoxDetection, np.ndarray]]:
-    """Give each pixel to the smallest refined mask covering it, in the input order otherwise.
-
-    Depth refinement grows a table's mask over the mug standing on it (no depth jump at the
-    contact), so without this the mug's points lie inside the table's and fusion merges them.
-    A mask that keeps less than `min_kept_fraction` of its pixels was mostly another object's
-    and is dropped.
-    """
-    order = sorted(range(len(refined)), key=lambda i: int(refined[i][1].sum()))
-    taken: np.ndarray | None = None
-    kept: dict[int, np.ndarray] = {}
-    for i in order:
-        mask = refined[i][1]
-        own = mask if taken is None else mask & ~taken
-        if own.any() and own.sum() >= min_kept_fraction * mask.sum():
-            kept[i] = own
-            taken = own.copy() if taken is None else taken | own
-    return [(refined[i][0], kept[i]) for i in range(len(refined)) if i in kept]
 
 
 @dataclass

@@ -151,3 +151,22 @@ def test_a_review_tile_keeps_the_crop_pixels_and_its_aspect():
     assert tile.shape == (40, 40, 3)
     assert (tile[:, :10] == 32).all() and (tile[:, 30:] == 32).all()  # letterboxed left and right
     assert (tile[:, 10:20] == (255, 0, 0)).all() and (tile[:, 20:30] == 0).all()  # each pixel now 2 x 2
+
+
+def test_the_review_says_whether_rag_changed_the_caption_or_only_its_words():
+    """On the real kitchen the TV's consensus was "television" and RAG answered "tv": the review
+    said "caption changed" for the same thing."""
+    from backend.graph.scene_graph import Node
+    from backend.semantics.stage import ObjectSemantics
+    from backend.viz.rerun_graph import caption_card
+
+    anchor = Node(id=1, caption="chair", tag="chair", reliability=1.0, is_background=False, rag_anchor=None,
+                  center=[0.0, 0.0, 0.0], extent=[1.0, 1.0, 1.0], n_points=10, n_observations=3)
+    cards = {}
+    for final in ("television", "tv", "chair"):
+        item = ObjectSemantics(object_id=25, crop_queries=[], crop_captions=["tv"], consensus_caption="television",
+                               reliability=0.75, rag_anchor=1, final_caption=final, caption_rule="rag")
+        cards[final] = caption_card(item, anchor, {1: anchor})
+    assert cards["television"].endswith("node 1 (chair) as context; caption kept")
+    assert cards["tv"].endswith("; the same thing in other words")
+    assert cards["chair"].endswith("; caption changed")

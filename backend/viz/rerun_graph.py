@@ -30,6 +30,7 @@ import numpy as np
 
 from backend.graph.scene_graph import Node, SceneGraph
 from backend.mapping.objects import MapObject
+from backend.semantics.lexicon import canonical
 from backend.semantics.stage import ObjectSemantics
 from backend.viz.rerun_log import LINE_RADIUS, POINT_RADIUS, RerunLog, png_image, subsample
 
@@ -112,8 +113,13 @@ def _why(item: ObjectSemantics, by_id: dict[int, Node]) -> str:
     anchor = by_id.get(item.rag_anchor)
     named = f"node {item.rag_anchor} ({anchor.caption})" if anchor is not None else f"node {item.rag_anchor}"
     if item.caption_rule == "rag":
-        changed = "changed" if item.final_caption != item.consensus_caption else "kept"
-        return f"uncertain (outside the reliable document): re-captioned with {named} as context; caption {changed}"
+        if item.final_caption == item.consensus_caption:
+            outcome = "caption kept"
+        elif canonical(item.final_caption) == canonical(item.consensus_caption):  # "tv" for "television"
+            outcome = "the same thing in other words"
+        else:
+            outcome = "caption changed"
+        return f"uncertain (outside the reliable document): re-captioned with {named} as context; {outcome}"
     return f"uncertain: asked again with {named} as context, the answer named nothing, the consensus caption stands"
 
 

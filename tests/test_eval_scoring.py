@@ -163,6 +163,9 @@ def test_relation_precision_and_recall(tmp_path, gt):
     assert [(m["subject"], m["relation"], m["object"]) for m in score.missed_relations] == [(4, "near", 1)]
     # the edge with an end on the floor is counted apart: of the 4 between objects, 2 are right
     assert score.structural_edges == 1 and score.object_relation_precision == pytest.approx(2 / 4)
+    # without the one "near": of the 4 edges that claim on or in, 2 are right
+    assert (score.contact_edges, score.correct_contact_edges) == (4, 2)
+    assert score.contact_relation_precision == pytest.approx(2 / 4)
 
 
 def test_f1_counts_one_node_per_object_so_a_duplicate_costs_like_a_wrong_node(tmp_path, gt):

@@ -49,6 +49,10 @@ lets any broader name count. `lenient_precision` reports that rule for compariso
   correct nodes beyond the first per object;
 - object relation precision: relation precision over the edges between two non-structural
   objects; edges with an end on a wall, floor or ceiling are counted apart (structural_edges);
+- contact relation precision: relation precision over the scored edges that claim "on", "in" or
+  "part of" (contact_edges), leaving "near" out: a file that records no "near" relations, such as
+  the 7-Scenes one, can refute a "near" only by chance, so with it every "near" counts as wrong
+  in relation precision and this figure says how the claims it does check fare;
 - per category (objects in scope): count, recalled, mapped, foreground nodes matched, correct.
 
 Undefined ratios (nothing to divide by) are nan here and null in `to_dict`.
@@ -169,6 +173,10 @@ class GraphScore:
     structural_edges: int = 0
     """Scored edges with an end on a structural object (wall, floor, ceiling), left out of the next figure."""
     object_relation_precision: float = float("nan")
+    contact_edges: int = 0
+    """Scored edges whose relation is "on", "in" or "part of" (not "near")."""
+    correct_contact_edges: int = 0
+    contact_relation_precision: float = float("nan")
 
     def summary(self) -> str:
         """One paragraph of the headline figures."""
@@ -178,7 +186,8 @@ class GraphScore:
             f"recall {_fmt(self.recall)} ({self.recalled}/{self.gt_in_scope} in scope; mapped {_fmt(self.mapped_recall)}), "
             f"F1 {_fmt(self.f1)} (one node per object: {self.duplicate_nodes} duplicates count against it), "
             f"{_fmt(self.nodes_per_object, 2)} nodes per object, {len(self.oversize)} oversize, "
-            f"relations: precision {_fmt(self.relation_precision)} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges), "
+            f"relations: precision {_fmt(self.relation_precision)} ({self.correct_edges}/{self.scored_edges} of {self.edges} edges; "
+            f"on, in and part of: {_fmt(self.contact_relation_precision)}, {self.correct_contact_edges}/{self.contact_edges}), "
             f"recall {_fmt(self.relation_recall)} ({self.gt_relations_found}/{self.gt_relations_scored})"
         )
 
@@ -356,7 +365,7 @@ def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: O
     gt_rel: dict[tuple[int, int], set[str]] = {}
     for r in gt.relations:
         gt_rel.setdefault((r.subject, r.object), set()).add(r.relation)
-    scored_edges = correct_edges = structural_edges = correct_object_edges = 0
+    scored_edges = correct_edges = structural_edges = correct_object_edges = contact_edges = correct_contact_edges = 0
     found_edges: set[tuple[int, str, int]] = set()
     for edge in graph.edges:
         a, b = match.get(edge.source), match.get(edge.target)
@@ -367,6 +376,9 @@ def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: O
         forward = gt_rel.get((a, b), set())
         right = edge.relation in forward or (edge.relation == "near" and bool(forward or gt_rel.get((b, a))))
         correct_edges += right
+        if edge.relation != "near":
+            contact_edges += 1
+            correct_contact_edges += right
         if objects[a].structural or objects[b].structural:
             structural_edges += 1
         else:
@@ -411,6 +423,8 @@ def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: O
         f1_precision=f1_precision, f1_recall=f1_recall, f1=f1,
         structural_edges=structural_edges,
         object_relation_precision=_ratio(correct_object_edges, scored_edges - structural_edges),
+        contact_edges=contact_edges, correct_contact_edges=correct_contact_edges,
+        contact_relation_precision=_ratio(correct_contact_edges, contact_edges),
     )
 
 

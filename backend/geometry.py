@@ -1,4 +1,5 @@
-"""Geometry shared by backend stages: finding a level plane in a point cloud.
+"""Geometry shared by backend stages: finding a level plane in a point cloud, and the robust
+size of a cloud (`robust_longest_side`).
 
 Used by the dataset converters (the floor or table that levels a converted capture) and by the
 yolox+depth segmenter (the table under a small object, cut out of its mask).
@@ -19,6 +20,13 @@ import numpy as np
 
 _CHUNK = 64
 """Hypotheses scored at once (bounds the iterations x points distance matrix)."""
+
+
+def robust_longest_side(points: np.ndarray) -> float:
+    """Longest side, metres, of the box between the 2nd and 98th percentiles of `points` (N x 3,
+    N >= 1) along each axis: a few stray depth pixels do not make a mask look large."""
+    lo, hi = np.percentile(np.asarray(points, dtype=np.float64), [2.0, 98.0], axis=0)
+    return float(np.max(hi - lo))
 
 
 @dataclass

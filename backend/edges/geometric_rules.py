@@ -241,17 +241,18 @@ class GeometricRelationJudge(RelationJudge):
         footprint = np.all((xy >= a.lo[:2] - margin) & (xy <= a.hi[:2] + margin), axis=1)
         z = b.points[:, 2]
         under = footprint & (z <= bottom + cfg.support_gap_m)
-        if np.count_nonzero(under) < cfg.min_support_points:
+        n_under = int(np.count_nonzero(under))
+        if n_under < cfg.min_support_points:
             return None
         a_top = float(np.percentile(a.points[:, 2], cfg.top_percentile))
         through = np.count_nonzero(footprint & (z > bottom + cfg.support_gap_m) & (z <= a_top))
-        crossing = through / (through + np.count_nonzero(under))
+        crossing = through / (through + n_under)
         top = float(np.percentile(b.points[under, 2], cfg.top_percentile))
         shared = np.maximum(0.0, np.minimum(a.hi[:2], b.hi[:2]) - np.maximum(a.lo[:2], b.lo[:2]))
         area_a = float(np.prod(np.maximum(a.extent[:2], 1e-6)))
         overlap = float(np.prod(shared)) / area_a
         above = float(np.mean(a.points[:, 2] >= top - cfg.support_gap_m))
-        return _Support(bottom, top, int(np.count_nonzero(under)), min(overlap, 1.0), above, crossing)
+        return _Support(bottom, top, n_under, min(overlap, 1.0), above, crossing)
 
     def _rests_on(self, support: _Support | None) -> bool:
         return (support is not None and abs(support.bottom - support.top) <= self.config.support_gap_m

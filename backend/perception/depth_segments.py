@@ -17,6 +17,7 @@ from typing import ClassVar, Optional, Protocol
 import cv2
 import numpy as np
 
+from backend.geometry import robust_longest_side
 from backend.ingest.posed_frame import PosedFrame
 from backend.models import ModelsConfig
 from backend.perception.base import Detection, Segmenter
@@ -303,9 +304,7 @@ def segment_extent(frame: PosedFrame, mask: np.ndarray, max_pixels: int = 4000) 
         return 0.0
     step = max(1, len(vs) // max_pixels)
     vs, us = vs[::step], us[::step]
-    points = frame.intrinsics.backproject(us, vs, frame.depth_m[vs, us])
-    lo, hi = np.percentile(points, [2.0, 98.0], axis=0)
-    return float(np.max(hi - lo))
+    return robust_longest_side(frame.intrinsics.backproject(us, vs, frame.depth_m[vs, us]))
 
 
 @dataclass

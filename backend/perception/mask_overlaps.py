@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.geometry import largest_level_plane
+from backend.geometry import largest_level_plane, robust_longest_side
 from backend.perception.support_plane import SupportPlaneConfig
 from backend.perception.yolox import BoxDetection
 from shared.camera import CameraIntrinsics
@@ -59,8 +59,7 @@ def return_supporter_surfaces(
             continue
         points = intrinsics.backproject(us, vs, depth_m[vs, us])
         step = max(1, len(points) // plane_config.max_points)
-        lo, hi = np.percentile(points[::step], [2.0, 98.0], axis=0)
-        if float(np.max(hi - lo)) <= config.min_extent_m:
+        if robust_longest_side(points[::step]) <= config.min_extent_m:  # as segment_extent measures a mask
             continue
         size = int(large.sum())
         others = [k for k, m in enumerate(masks) if k != index and int(m.sum()) < size and (m & large).any()]

@@ -114,14 +114,11 @@ def live_command(args: Sequence[str]) -> int:
     import signal
 
     from backend.live import describe_incompleteness
+    from shared.interrupts import interrupt_on
 
-    def stop(signum, frame):  # systemd and rag3dsg serve stop a run with SIGTERM: finish it as Ctrl-C does
-        raise KeyboardInterrupt
-
-    import threading
-
-    if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
-        signal.signal(signal.SIGTERM, stop)
+    # systemd and rag3dsg serve stop a run with SIGTERM: finish it as Ctrl-C does, never mid-write
+    # of the received capture (shared/interrupts.py).
+    previous = interrupt_on([signal.SIGTERM])
     try:
         result = run_live(config)
     except TimeoutError as error:
@@ -131,6 +128,9 @@ def live_command(args: Sequence[str]) -> int:
         print(f"rag3dsg live: stopped; the capture received so far is kept in {config.capture} "
               f"({config.out}/status.json: interrupted)", file=sys.stderr)
         return 130
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     stream = result.stream
     print(f"wrote {result.build.out}: graph.json ({len(result.build.graph.nodes)} nodes, {len(result.build.graph.edges)} "
           f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "

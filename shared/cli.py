@@ -57,6 +57,11 @@ def _exit_code(code: object) -> int:
 def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Sequence[str] | None = None) -> int:
     """Run `prog COMMAND args...`; return the process exit code (2 for a usage or user error).
     A reader that stops early (`rag3dsg build --help | head`) ends the output quietly."""
+    import signal
+
+    from shared.interrupts import interrupt_on
+
+    previous = interrupt_on([signal.SIGINT])  # Ctrl-C, held while a capture file is being written
     try:
         return _dispatch(prog, commands, argv)
     except BrokenPipeError:
@@ -65,6 +70,9 @@ def dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Seque
         # Python would print a traceback flushing stdout at exit; point it at /dev/null instead.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a shell reports it
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _dispatch(prog: str, commands: Mapping[str, tuple[Command, str]], argv: Sequence[str] | None) -> int:

@@ -61,6 +61,7 @@ from shared.capture.metadata import FileRecord, TopicRecord, offered_qos_profile
 from shared.capture.recorder_types import COMPRESSION, RecorderConfig, RecorderListener, RecorderStats
 from shared.capture.recorder_types import Compression, RecorderClosedError  # noqa: F401 (re-exported)
 from shared.capture.seal import seal_in_place
+from shared.interrupts import uninterrupted
 from shared.topics import Topic
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,9 @@ class McapRecorder:
     """Writes one capture; see the module docstring. Use from one writer thread.
 
     close() may also come from the main thread's signal handler; if the signal interrupts a
-    write() in that same thread, the close happens as soon as that write returns.
+    write() in that same thread, the close happens as soon as that write returns. A handler that
+    raises KeyboardInterrupt instead (Ctrl-C) is held until write(), sync() or close() returns,
+    when it is shared.interrupts' handler, as the commands install it.
     """
 
     def __init__(self, config: RecorderConfig | None = None) -> None:
@@ -128,7 +131,9 @@ class McapRecorder:
         for what, value in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{what} must be a non-negative integer of nanoseconds, got {value!r}")
-        with self._lock:
+        # A Ctrl-C or SIGTERM that arrives mid-write is raised after it (shared/interrupts.py): raised
+        # inside the mcap writer it would tear the open chunk, and the close after it would lose the chunk.
+        with uninterrupted, self._lock:
             if self._closed:
                 raise RecorderClosedError(f"capture {self.capture_dir} is closed; cannot write {topic.name}")
             self._writing_thread = threading.get_ident()
@@ -151,7 +156,7 @@ class McapRecorder:
 
     def sync(self) -> None:
         """Close the open chunk and fsync now (the writer calls this itself every fsync_interval_s)."""
-        with self._lock:
+        with uninterrupted, self._lock:
             if self._writer is not None:
                 self._unless_disk_full(self._sync_locked)
 
@@ -160,7 +165,7 @@ class McapRecorder:
         if self._writing_thread == threading.get_ident():
             self._close_requested = True  # a signal handler interrupted our own write(): finish after it
             return
-        with self._lock:
+        with uninterrupted, self._lock:
             self._close_locked()
 
     @property

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from backend.ingest.sources import McapSource
+from mcap.reader import make_reader
+
+from backend.ingest.sources import McapSource, RawMessage
+from shared.capture.layout import capture_files
 
 Message = tuple[int, str, int, bytes]
 """(seq, topic, log time in ns, serialized data)."""
@@ -17,6 +20,17 @@ Message = tuple[int, str, int, bytes]
 def messages(capture: Path) -> list[Message]:
     with McapSource(capture) as source:
         return [(m.seq, m.topic, m.log_time_ns, bytes(m.data)) for m in source]
+
+
+def mcap_library_messages(capture: Path) -> list[RawMessage]:
+    """The capture's messages read with the mcap library's own reader, numbered in file order: a
+    reading that does not go through McapSource, for tests that check McapSource or the stream."""
+    out = []
+    for file in capture_files(capture):
+        with open(file, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+                out.append(RawMessage(len(out), channel.topic, message.log_time, bytes(message.data)))
+    return out
 
 
 def describe(message: Message) -> str:

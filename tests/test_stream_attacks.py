@@ -17,12 +17,10 @@ import time
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
 
 from backend.ingest.live_source import LiveSourceConfig, ZenohLiveSource
 from backend.ingest.sources import RawMessage
 from edge_agent.sinks.backfill import BackfillConfig
-from shared.capture.layout import capture_files
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamConfig
 from shared import topics
@@ -31,21 +29,13 @@ from shared.sim.pipeline import SimConfig, run_sim
 from shared.stream import CaptureEnd, StreamAttachment, backfill_key, end_of_capture_key
 from shared.topics import zenoh_key
 from shared.zenoh_session import open_session
+from tests.capture_compare import mcap_library_messages
 from tests.mcap_util import CapturePlan, planned_messages
 from tests.zenoh_util import connecting, free_tcp_port, listening, wait_until
 
 ROBOT = "scout"
 REPO = Path(__file__).resolve().parents[1]
 
-
-def file_messages(capture_dir: Path) -> list[RawMessage]:
-    """The capture's messages read with mcap's own reader, numbered in file order."""
-    out = []
-    for file in capture_files(capture_dir):
-        with open(file, "rb") as stream:
-            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
-                out.append(RawMessage(len(out), channel.topic, message.log_time, bytes(message.data)))
-    return out
 
 
 def write_key(path: Path) -> str:
@@ -116,7 +106,7 @@ def run_attacked_capture(tmp_path: Path, keyed: bool, before=None, middle=None):
         source.close()
         attacker.close()
         streamer.close()
-    return delivered, stats, file_messages(recorder.capture_dir)
+    return delivered, stats, mcap_library_messages(recorder.capture_dir)
 
 
 def health_payload(plan) -> tuple[bytes, int]:
@@ -267,5 +257,5 @@ def test_a_backfill_flood_neither_holds_the_agent_past_sigterm_nor_starves_the_b
     assert agent.returncode == 0, output
     assert "SIGTERM received" in output  # stopped by the signal, not by the end of the replay
     assert still_flooding and took_s < drain_s + linger_s + 10.0, (took_s, output)
-    files = file_messages(tmp_path / "robot" / "capture")
+    files = mcap_library_messages(tmp_path / "robot" / "capture")
     assert delivered == files and stats.complete, (stats, output[-2000:])

@@ -25,6 +25,7 @@ from shared.stream import BackfillRequest, CaptureDigest, CaptureEnd, StreamAtta
 from shared.topics import topic_by_name, zenoh_key
 from shared.sim.pipeline import SimConfig
 from shared.zenoh_session import ZenohConfig, open_session
+from tests.capture_compare import mcap_library_messages
 from tests.sim_util import record_sim_capture, simulated_build
 from tests.zenoh_util import connecting, free_tcp_port, listening, wait_until
 
@@ -39,15 +40,6 @@ def sim_capture(tmp_path_factory) -> Path:
     return record_sim_capture(sim, root)
 
 
-def file_messages(capture: Path) -> list[RawMessage]:
-    """The capture's messages read with mcap's reader directly, in file order (independent of McapSource)."""
-    out = []
-    for file in capture_files(capture):
-        with open(file, "rb") as stream:
-            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
-                out.append(RawMessage(len(out), channel.topic, message.log_time, message.data))
-    return out
-
 
 class AgentDouble:
     """A test double of the edge agent's streamer (not the agent): it publishes a real capture's
@@ -56,7 +48,7 @@ class AgentDouble:
     ones, holds the robot's liveliness token, and announces the end of the capture."""
 
     def __init__(self, capture: Path, zenoh: ZenohConfig, unavailable: frozenset[int] = frozenset()) -> None:
-        self.messages = file_messages(capture)
+        self.messages = mcap_library_messages(capture)
         self.zenoh = zenoh
         self.unavailable = unavailable
         self.ended = False
@@ -390,7 +382,7 @@ def test_a_stream_cannot_be_counted_but_is_checked_at_its_end(sim_capture):
         def __iter__(self):
             return iter(self.items)
 
-    imu_only = [m for m in file_messages(sim_capture) if m.topic == topic_by_name("/imu/data").name]
+    imu_only = [m for m in mcap_library_messages(sim_capture) if m.topic == topic_by_name("/imu/data").name]
     reader = CaptureReader(Listed(imu_only))
     with pytest.raises(ValueError, match="stream: its frames cannot be counted"):
         reader.count()
@@ -426,7 +418,7 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     finally:
         agent.close()
     assert codes == [0]
-    assert file_messages(run / "capture") == agent.messages  # the run kept exactly the agent's file
+    assert mcap_library_messages(run / "capture") == agent.messages  # the run kept exactly the agent's file
     stream = json.loads((run / "stream.json").read_text())
     assert stream["complete"] and stream["kept_messages"] == n and stream["lost"] == []
     build_graph(simulated_build(BuildConfig(capture=sim_capture, out=tmp_path / "offline"), frame_stride=3))

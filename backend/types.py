@@ -194,3 +194,9 @@ class RelationJudge(ABC):
 
     @abstractmethod
     def relate(self, a: ObjectSummary, b: ObjectSummary) -> RelationAnswer: ...
+
+    def settle(self, edges: list[Edge], objects: list[ObjectSummary]) -> list[Edge]:
+        """The edges of the whole scene, once every pair has been answered: a judge that can tell
+        from three objects what two cannot (backend/edges/layers.py) revises them; by default
+        they stand as answered."""
+        return edges

@@ -19,7 +19,7 @@ from backend.edges import (
     candidate_pairs,
     find_candidates,
 )
-from backend.types import RELATIONS, ObjectSummary
+from backend.types import RELATIONS, Edge, ObjectSummary
 from shared.sim.world import Box, Cylinder, Sphere
 
 
@@ -319,28 +319,30 @@ _BACKWARD = {"b on a": "on", "b in a": "in", "b part of a": "part of"}
 def test_kitchen_relations_recovered_from_geometry():
     """Measured on kitchen seed 7 with the default configs (surfaces sampled on a grid at twice
     the mapping's voxel, hidden faces included, no depth noise): all 28 ground-truth on / in /
-    part-of relations (19 on, 1 in, 8 part of) found with the right type and direction; 28 of the
-    29 such edges predicted are right (the one miss: an orange in a bowl, 1.2 cm above the
-    counter under the bowl, is judged "on" the counter, which the ground truth calls "near": a
-    pairwise judge does not see the bowl between them). "near": 47 of the 104 ground-truth pairs
-    (its generator calls boxes up to 0.5 m apart near, our reach is 0.13-0.29 m, see
-    backend/edges/candidates.py), and all 47 predicted "near" edges are ground-truth near pairs.
+    part-of relations (19 on, 1 in, 8 part of) found with the right type and direction, and all 28
+    such edges predicted are right. The pairwise answers alone predict 29: an orange in a bowl,
+    1.2 cm above the counter under the bowl, also rests on the counter within the support gap;
+    the judge's `settle` (rule 6, backend/edges/layers.py) finds the bowl's bottom between them
+    and makes that edge "near", as the ground truth has it. "near": 48 of the 104 ground-truth
+    pairs (its generator calls boxes up to 0.5 m apart near, our reach is 0.13-0.29 m, see
+    backend/edges/candidates.py), and all 48 predicted "near" edges are ground-truth near pairs.
     The bounds sit a little below these values."""
     world, objects = kitchen_summaries()
     truth = {}
     for rel in world.relations:
         truth[(rel.subject, rel.object)] = rel.relation
-    predicted = {}
+    edges = []
     for i, j in candidate_pairs(objects):
         a, b = objects[i], objects[j]
         answer = JUDGE.relate(a, b)
         assert answer.relation in RELATIONS and answer.reason
         if answer.relation in _FORWARD:
-            predicted[(a.id, b.id)] = _FORWARD[answer.relation]
+            edges.append(Edge(a.id, b.id, _FORWARD[answer.relation], answer.reason))
         elif answer.relation in _BACKWARD:
-            predicted[(b.id, a.id)] = _BACKWARD[answer.relation]
+            edges.append(Edge(b.id, a.id, _BACKWARD[answer.relation], answer.reason))
         elif answer.relation == "near":
-            predicted[(a.id, b.id)] = "near"
+            edges.append(Edge(a.id, b.id, "near", answer.reason))
+    predicted = {(e.source, e.target): e.relation for e in JUDGE.settle(edges, objects)}
 
     def found(key, rel):
         if rel == "near":
@@ -361,7 +363,7 @@ def test_kitchen_relations_recovered_from_geometry():
           f"{sum(r == 'near' for r in predicted.values())} near predicted, recall {near_recall:.3f} precision {near_precision:.3f}")
     assert len(structured) >= 20 and len(near) >= 50  # the world holds enough of both kinds to measure
     assert structured_recall >= 0.95
-    assert structured_precision >= 0.9
+    assert structured_precision > 0.97  # 28 of 28; without rule 6, 28 of 29 (0.966)
     assert near_recall >= 0.4
     assert near_precision >= 0.95
 

@@ -106,6 +106,30 @@ def test_on_the_real_kitchen_nothing_is_on_a_chair_once_the_table_top_goes_back_
     assert chair_supports(True) == []
 
 
+@pytest.mark.slow  # two builds of the real kitchen, about 25 s
+def test_on_the_real_kitchen_the_mug_beside_the_papers_is_on_the_table_not_on_the_papers(
+        kitchen_capture, team_shared, tmp_path):
+    """The mug at the table's left end stands beside the stack of papers (frames 0 and 110): the
+    papers' cloud runs out onto the table around the mug, at the table's level, and pairwise the
+    mug rested on both. Rule 6 (backend/edges/layers.py) keeps it on the table. Control: with the
+    rule off, something is "on" a book."""
+    def on_books(settle: bool) -> list[str]:
+        config = kitchen_build_config(kitchen_capture, tmp_path / f"run-{settle}", team_shared)
+        config.viz.enabled = False
+        config.relations.settle_layers = settle
+        graph = build_graph(config).graph
+        caption = {n.id: n.caption for n in graph.nodes}
+        tables = {i for i, c in caption.items() if c == "dining table"}
+        cups_on_table = [e.source for e in graph.edges if e.relation == "on" and e.target in tables
+                         and caption[e.source] == "cup"]
+        assert len(cups_on_table) == 2, (settle, graph.edges)
+        return [f"{caption[e.source]} {e.source} on book {e.target}" for e in graph.edges
+                if e.relation == "on" and caption[e.target] == "book"]
+
+    assert on_books(False), "the control found nothing on a book: the test no longer tests the rule"
+    assert on_books(True) == []
+
+
 def frame_zero(team_shared: Path) -> PosedFrame:
     """7-Scenes frame 0 as the pipeline sees it (identity pose: the test reads crops, not the map)."""
     folder = team_shared / "data" / "7scenes-redkitchen"

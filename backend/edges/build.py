@@ -38,4 +38,4 @@ def build_edges(objects: Sequence[MapObject], semantics: Sequence[ObjectSemantic
             edges.append(Edge(source.id, target.id, relation, answer.reason))
         if progress:
             progress(n + 1, len(pairs))
-    return edges
+    return judge.settle(edges, summaries)

@@ -45,9 +45,13 @@ order (the first that holds wins, a before b at each step):
    the mapping's delta_sample), so "near" reaches exactly as far as the candidate search.
 5. none: farther apart than that.
 
-The judge sees one pair at a time: an orange in a thin-bottomed bowl on a counter also rests,
-within the support gap, on the counter under the bowl and is called "on" it (measured on the
-synthetic kitchen, tests/test_edges.py).
+6. layers, once every pair is answered (`settle`, backend/edges/layers.py): where a rests on both
+   b and c and b rests on c, the heights under a say which one carries it. If b's top there
+   stands at least `min_layer_m` above c's, b lies between them and a's edge to c becomes "near"
+   (an orange in a thin-bottomed bowl on a counter rested on the counter too, within the support
+   gap); if not, b's points under a are at c's level and a's edge to b becomes "near" (on the
+   7-Scenes kitchen a mug standing beside a stack of papers, and one stack beside the other,
+   came out "on" the stack, whose cloud ran out onto the table around them).
 """
 
 from __future__ import annotations
@@ -59,8 +63,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
+from backend.edges.layers import settle_layers
 from backend.semantics.lexicon import can_be_part
-from backend.types import ObjectSummary, RelationAnswer, RelationJudge
+from backend.types import Edge, ObjectSummary, RelationAnswer, RelationJudge
 from shared.errors import ConfigError
 
 
@@ -90,6 +95,12 @@ class GeometricRuleConfig:
     More than that, and b's surface runs through a rather than under it. On the 7-Scenes kitchen
     the mugs and books on the table have 0.00-0.23 (misregistered depth of the mug in the table's
     cloud), the two chairs pushed under it 0.91-0.98; 1 disables the test."""
+    settle_layers: bool = True
+    """Apply rule 6 once every pair is answered; False leaves the pairwise answers as they are."""
+    min_layer_m: float = 0.01
+    """Where a rests on b and on c and b rests on c (rule 6), how far b's top under a must stand above
+    c's for b to lie between them, metres: thinner than about the depth noise at a table's distance
+    (a centimetre), a layer cannot be told from the surface under it."""
     inside_fraction: float = 0.6
     """Smallest share of a's points inside b's box (grown by flush_tolerance_m, except upwards) for "a in b"."""
     container_volume_ratio: float = 3.0
@@ -123,7 +134,8 @@ class GeometricRuleConfig:
         low, high = self.part_core_percentiles
         if not 0.0 <= low < high <= 100.0:
             raise ConfigError(f"GeometricRuleConfig.part_core_percentiles must satisfy 0 <= low < high <= 100, got {self.part_core_percentiles}")
-        for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m"):
+        for name in ("support_gap_m", "footprint_margin_m", "flush_tolerance_m", "contact_distance_m", "enclosing_reach_m",
+                     "min_layer_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"GeometricRuleConfig.{name} must be >= 0 metres, got {getattr(self, name)}")
         for name in ("footprint_overlap", "above_fraction", "inside_fraction", "part_thickness_ratio",
@@ -230,6 +242,17 @@ class GeometricRelationJudge(RelationJudge):
         if distance <= reach:
             return RelationAnswer("near", f"proximity: closest points {distance:.3f} m apart, within the {reach:.3f} m threshold; no support, containment or attachment")
         return RelationAnswer("none", f"none: closest points farther apart than the {reach:.3f} m threshold")
+
+    def settle(self, edges: list[Edge], objects: list[ObjectSummary]) -> list[Edge]:
+        """Rule 6 (see the module docs) over the scene's edges."""
+        if not self.config.settle_layers:
+            return list(edges)
+        return settle_layers(edges, objects, self.support_top, self.config.min_layer_m)
+
+    def support_top(self, a: ObjectSummary, b: ObjectSummary) -> float | None:
+        """The height of b's top under a's footprint (rule 3's), or None where b has no points there."""
+        support = self._support(_Body.of(a), _Body.of(b))
+        return None if support is None else support.top
 
     # rules ------------------------------------------------------------------------------
     def _support(self, a: _Body, b: _Body) -> _Support | None:

@@ -75,6 +75,9 @@ def map_command(args: Sequence[str]) -> int:
         result = build_map(config, progress=progress)
     stages = ", ".join(f"{name} {sec:.1f} s" for name, sec in result.seconds_per_stage.items())
     print(f"wrote {result.out}: {len(result.objects)} objects from {result.frames} frames ({stages})")
+    hint = result.empty_hint(config.ingest.frame_stride)
+    if hint:
+        print(f"rag3dsg map: {hint}", file=sys.stderr)
     if result.simulation is not None and result.simulation.seen_pixels:
         from backend.eval.mapping_metrics import evaluate_mapping
 
@@ -91,6 +94,9 @@ def build_command(args: Sequence[str]) -> int:
         result = build_graph(config, progress=progress)
     print(f"wrote {result.out}: graph.json ({len(result.graph.nodes)} nodes, {len(result.graph.edges)} edges), "
           f"metrics.json, graph.rrd")
+    hint = result.map.empty_hint(config.ingest.frame_stride)
+    if hint:
+        print(f"rag3dsg build: {hint}", file=sys.stderr)
     failures = result.metrics.get("provider_failures") or {}
     if failures:
         kinds = "; ".join(f"{role}: " + ", ".join(f"{n} {kind}" for kind, n in counts.items())
@@ -135,6 +141,9 @@ def live_command(args: Sequence[str]) -> int:
     print(f"wrote {result.build.out}: graph.json ({len(result.build.graph.nodes)} nodes, {len(result.build.graph.edges)} "
           f"edges) from {result.build.map.frames} frames; received capture {result.capture} ({result.kept_messages} "
           f"messages: {stream.received_live} live, {stream.received_backfill} backfilled)")
+    hint = result.build.map.empty_hint(config.ingest.frame_stride)
+    if hint:
+        print(f"rag3dsg live: {hint}", file=sys.stderr)
     if not result.complete:
         print(f"rag3dsg live: the stream was incomplete: {describe_incompleteness(stream)} (see stream.json; "
               "the robot's files are the record: `rag3dsg build` them)", file=sys.stderr)

@@ -102,6 +102,22 @@ class MapResult:
     """Fusion's counters summed over the capture (merges, new objects, nearest-neighbour tests)."""
     skipped: Counter = field(default_factory=Counter)
     """Boxes and segments perception and local extraction left out, by reason (degenerate or too small)."""
+    rarely_seen: int = 0
+    """Objects the final maintenance dropped as seen in fewer than `min_observations` frames."""
+    min_observations: int = 0
+    """That threshold, as applied (maintenance.min_observations, or more from min_observed_s)."""
+
+    def empty_hint(self, frame_stride: int) -> str:
+        """Why the map holds no object, for the user ('' when it holds some)."""
+        if self.objects:
+            return ""
+        if self.rarely_seen:
+            return (f"no object was kept: {self.frames} frames were mapped (at --ingest.frame-stride {frame_stride}), and "
+                    f"each of the {self.rarely_seen} objects fusion made was seen in fewer than {self.min_observations} "
+                    "of them (--maintenance.min-observations, --maintenance.min-observed-s); a capture this short "
+                    "needs a smaller stride")
+        return (f"no object was kept: perception found nothing to map in {self.frames} frames (metrics.json's "
+                "'skipped' lists what it left out, by reason)")
 
 
 def _processed_rate(first: PosedFrame, last: PosedFrame, frames: int) -> float | None:
@@ -197,7 +213,8 @@ def build_map(config: MapConfig, progress: Progress | None = None,
         raise InputError(f"{config.capture}: no posed frames to map ({reader.stats})")
     progress("maintenance", 0, 1)
     t0 = time.perf_counter()
-    maintainer.finish(object_map, frames_per_s=_processed_rate(first_frame, last_frame, frames))
+    rate = _processed_rate(first_frame, last_frame, frames)
+    final = maintainer.finish(object_map, frames_per_s=rate)
     seconds["fusion"] += time.perf_counter() - t0
     progress("maintenance", 1, 1)
     progress("writing objects", 0, 1)
@@ -218,7 +235,7 @@ def build_map(config: MapConfig, progress: Progress | None = None,
             viz.close()
     progress("writing objects", 1, 1)
     return MapResult(objects, frames, reader.stats, dict(seconds), out, simulation, object_map.totals,
-                     segmenter.skipped() + skipped)
+                     segmenter.skipped() + skipped, len(final.dropped), maintainer.min_observations(rate))
 
 
 @dataclass
@@ -377,6 +394,7 @@ def run_metrics(mapped: MapResult, graph: SceneGraph, providers: ProvidersUsed, 
         "edges": len(graph.edges),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
         "skipped": dict(sorted(mapped.skipped.items())),
+        "rarely_seen": {"dropped": mapped.rarely_seen, "min_observations": mapped.min_observations},
         "usage": {"calls": usage.calls, "cached_calls": usage.cached_calls, "prompt_tokens": usage.prompt_tokens,
                   "completion_tokens": usage.completion_tokens, "cost_usd": round(usage.cost_usd, 6),
                   "by_role": usage.by_role},

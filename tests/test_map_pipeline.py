@@ -269,3 +269,16 @@ def test_a_5_mb_answer_is_a_counted_failure_and_never_reaches_the_graph_or_the_c
     from backend.caption_checks import is_sane_caption
 
     assert all(is_sane_caption(node["caption"]) for node in json.loads(graph_file.read_text())["nodes"])
+
+
+def test_an_empty_map_says_whether_perception_found_nothing_or_objects_were_seen_too_rarely():
+    from backend.ingest.capture_reader import CaptureReadStats
+    from backend.pipeline import MapResult
+
+    nothing = MapResult([], 12, CaptureReadStats(), {}, Path("run"))
+    assert "perception found nothing to map in 12 frames" in nothing.empty_hint(5)
+    rare = MapResult([], 2, CaptureReadStats(), {}, Path("run"), rarely_seen=4, min_observations=3)
+    assert rare.empty_hint(5).startswith("no object was kept: 2 frames were mapped (at --ingest.frame-stride 5)")
+    assert "each of the 4 objects" in rare.empty_hint(5) and "fewer than 3" in rare.empty_hint(5)
+    kept = MapResult([object()], 2, CaptureReadStats(), {}, Path("run"), rarely_seen=4, min_observations=3)
+    assert kept.empty_hint(5) == ""

@@ -181,3 +181,26 @@ def test_a_real_node_whose_answers_all_abstain_is_not_object_with_reliability_on
             abstaining += 1
             assert result.final_caption == UNNAMED_CAPTION and result.reliability == 0.0
     assert abstaining >= 1, "no class-agnostic segment of frame 0 had every answer abstain"
+
+
+@pytest.mark.slow  # a short conversion and two small builds, about 15 s
+def test_a_capture_too_short_for_the_stride_says_why_its_graph_is_empty_and_the_advice_works(
+        team_shared, tmp_path, capsys):
+    """The kitchen's last 10 frames at the default stride (5) map 2 frames, and every object needs 3
+    observations: the graph is empty, and the build says why and what to change. At stride 1 the
+    same frames give nodes, and no such line."""
+    capture = tmp_path / "capture"
+    assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--skip-frames", "190",
+                    "--max-frames", "10", "--out", str(capture)]) == 0
+    model = ["--models.yolox-onnx", str(team_shared / "models" / "yolox_nano.onnx"), "--viz.no-enabled"]
+    capsys.readouterr()
+    assert rag3dsg(["build", str(capture), "--out", str(tmp_path / "stride5"), *model]) == 0
+    said = capsys.readouterr()
+    assert "graph.json (0 nodes" in said.out
+    assert "no object was kept: 2 frames were mapped (at --ingest.frame-stride 5)" in said.err
+    assert "fewer than 3 of them" in said.err
+    metrics = json.loads((tmp_path / "stride5" / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["rarely_seen"]["dropped"] > 0 and metrics["rarely_seen"]["min_observations"] == 3
+    assert rag3dsg(["build", str(capture), "--out", str(tmp_path / "stride1"), "--ingest.frame-stride", "1", *model]) == 0
+    said = capsys.readouterr()
+    assert "graph.json (0 nodes" not in said.out and "no object was kept" not in said.err

@@ -204,3 +204,47 @@ def test_a_capture_too_short_for_the_stride_says_why_its_graph_is_empty_and_the_
     assert rag3dsg(["build", str(capture), "--out", str(tmp_path / "stride1"), "--ingest.frame-stride", "1", *model]) == 0
     said = capsys.readouterr()
     assert "graph.json (0 nodes" not in said.out and "no object was kept" not in said.err
+
+
+@pytest.mark.slow  # a conversion of 60 frames, a live run and an offline build, about 15 s
+def test_rag3dsg_live_on_real_frames_keeps_the_stream_and_builds_the_offline_graph(team_shared, tmp_path):
+    """Real frames through the streaming path: the agent's streamer (a test double publishing the
+    converted kitchen's file as the agent does, a tenth of it lost on the way and backfilled)
+    feeds `rag3dsg live` with the CPU defaults; the received capture is the file, message for
+    message, and its graph is the offline build's."""
+    import threading
+
+    from backend.graph.scene_graph import SceneGraph
+    from tests.capture_compare import mcap_library_messages
+    from tests.test_stream_backend import ROBOT, AgentDouble
+    from tests.zenoh_util import free_tcp_port, listening
+
+    capture = tmp_path / "capture"
+    assert rag3dsg(["convert", "7scenes", str(team_shared / "data" / "7scenes-redkitchen"), "--max-frames", "60",
+                    "--out", str(capture)]) == 0
+    model = ["--models.yolox-onnx", str(team_shared / "models" / "yolox_nano.onnx"), "--viz.no-enabled"]
+    port = free_tcp_port()
+    agent = AgentDouble(capture, listening(port))
+    n = len(agent.messages)
+    codes: list[int] = []
+    run = tmp_path / "live"
+    args = ["live", "--robot", ROBOT, "--out", str(run), "--source.zenoh.mode", "peer",
+            "--source.zenoh.connect", f"tcp/127.0.0.1:{port}", "--source.zenoh.no-multicast-scouting",
+            "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "30", "--progress-every-s", "1", *model]
+    thread = threading.Thread(target=lambda: codes.append(rag3dsg(args)), daemon=True)
+    thread.start()
+    try:
+        agent.wait_for_subscriber()
+        agent.publish(range(n), skip=set(range(5, n, 10)))
+        agent.end()
+        thread.join(180)
+    finally:
+        agent.close()
+    assert codes == [0]
+    assert mcap_library_messages(run / "capture") == agent.messages
+    stream = json.loads((run / "stream.json").read_text(encoding="utf-8"))
+    assert stream["complete"] and stream["received_backfill"] > 0 and stream["lost"] == []
+    assert rag3dsg(["build", str(capture), "--out", str(tmp_path / "offline"), *model]) == 0
+    live, offline = SceneGraph.load(run / "graph.json"), SceneGraph.load(tmp_path / "offline" / "graph.json")
+    assert {"dining table", "chair"} <= {n.caption for n in live.nodes}
+    assert live.nodes == offline.nodes and live.edges == offline.edges

@@ -35,6 +35,7 @@ from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
 from shared.atomic_file import atomic_path
+from shared.capture.received import LostSpan, ReceivedStream
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.progress import describe, is_terminal
 from shared.errors import ConfigError
@@ -272,8 +273,14 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
         raise
     finally:
         source.close()
-        recorder.close()
         stream = source.snapshot()
+        if not recorder.closed:  # the kept capture says itself where it came from and what it lacks
+            recorder.annotate(ReceivedStream(
+                config.source.robot, stream.capture_id, stream.complete and final == "complete",
+                tuple(LostSpan(r.first_seq, r.last_seq, r.reason) for r in stream.lost),
+                "" if stream.complete and final == "complete" else
+                (describe_incompleteness(stream) if final == "complete" else problem)).to_custom_data())
+        recorder.close()
         summary = {"robot": config.source.robot, "complete": stream.complete and final == "complete",
                    "capture": None if stream.capture_id is None else f"{stream.capture_id:016x}",
                    "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,

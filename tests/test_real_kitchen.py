@@ -244,6 +244,10 @@ def test_rag3dsg_live_on_real_frames_keeps_the_stream_and_builds_the_offline_gra
     assert mcap_library_messages(run / "capture") == agent.messages
     stream = json.loads((run / "stream.json").read_text(encoding="utf-8"))
     assert stream["complete"] and stream["received_backfill"] > 0 and stream["lost"] == []
+    from shared.capture.info import capture_info
+
+    received = capture_info(run / "capture").received  # the kept capture says it is the robot's whole capture
+    assert received is not None and received.complete and received.capture_id == int(stream["capture"], 16)
     assert rag3dsg(["build", str(capture), "--out", str(tmp_path / "offline"), *model]) == 0
     live, offline = SceneGraph.load(run / "graph.json"), SceneGraph.load(tmp_path / "offline" / "graph.json")
     assert {"dining table", "chair"} <= {n.caption for n in live.nodes}

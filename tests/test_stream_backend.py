@@ -426,6 +426,50 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     assert live.nodes and live.nodes == offline.nodes and live.edges == offline.edges
 
 
+@pytest.mark.slow
+def test_a_kept_capture_short_of_a_lost_range_says_so_itself_in_edge_agent_info(sim_capture, tmp_path, capsys):
+    """Messages 20-22 never come (the agent no longer has them): `rag3dsg live` ends incomplete, and
+    the kept capture's own metadata.yaml names the robot, its capture and the lost range, which
+    `edge-agent info` prints for the capture folder alone, copied away from its run folder."""
+    import shutil
+
+    from backend.cli import main as rag3dsg
+    from edge_agent.cli import main as edge_agent
+    from shared.capture.info import capture_info
+
+    port = free_tcp_port()
+    agent = AgentDouble(sim_capture, listening(port), unavailable=frozenset({20, 21, 22}))
+    n = len(agent.messages)
+    codes: list[int] = []
+    run = tmp_path / "live"
+    args = ["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
+            "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
+            "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "20",
+            "--source.gap-give-up-s", "1.0", "--ingest.frame-stride", "3", "perception.segmenter:simulated",
+            "perception.embedder:simulated", "providers.vlm:simulated", "--viz.no-enabled"]
+    thread = threading.Thread(target=lambda: codes.append(rag3dsg(args)), daemon=True)
+    thread.start()
+    try:
+        agent.wait_for_subscriber()
+        agent.publish(range(n), skip={20, 21, 22})
+        agent.end()
+        thread.join(90)
+    finally:
+        agent.close()
+    assert codes == [1]  # incomplete
+    received = capture_info(run / "capture").received
+    assert received is not None and not received.complete and received.robot == ROBOT
+    assert [(s.first_seq, s.last_seq) for s in received.lost] == [(20, 22)] and received.lost_messages == 3
+    stream = json.loads((run / "stream.json").read_text())
+    assert received.capture_id == int(stream["capture"], 16)
+    alone = tmp_path / "copied" / "capture"
+    shutil.copytree(run / "capture", alone)
+    capsys.readouterr()
+    assert edge_agent(["info", str(alone)]) == 0
+    out = capsys.readouterr().out
+    assert f"received over the stream from robot {ROBOT} (capture {stream['capture']}): NOT COMPLETE, 3 messages lost in transit in 1 range (seq 20-22" in out
+
+
 def test_a_restarted_agents_new_capture_is_never_mixed_into_the_followed_one(sim_capture):
     """Sequence numbers restart at 0 with every capture; the capture id keeps them apart."""
     port = free_tcp_port()

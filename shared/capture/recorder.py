@@ -48,14 +48,14 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Mapping
 
 from mcap.records import Channel, Schema
 from mcap.writer import Writer
 
 from shared.messages import MESSAGE_ENCODING, SCHEMA_ENCODING, message_definition
 from shared.timeutil import NS_PER_SECOND, format_stamp, wall_clock_ns
-from shared.capture.disk_watch import DiskEvent, DiskWatch, ImagePause, pauses_to_custom_data
+from shared.capture.disk_watch import PAUSES_KEY, STOPPED_KEY, DiskEvent, DiskWatch, ImagePause, pauses_to_custom_data
 from shared.capture.layout import capture_file_name
 from shared.capture.metadata import FileRecord, TopicRecord, offered_qos_profiles, write_capture_metadata
 from shared.capture.recorder_types import COMPRESSION, RecorderConfig, RecorderListener, RecorderStats
@@ -103,6 +103,7 @@ class McapRecorder:
         self._closed_chunk_messages = 0
         self._messages_written = 0
         self._listeners: list[RecorderListener] = []
+        self._annotations: dict[str, str] = {}
         self._listener_errors = 0
         self._closed_bytes = 0
         config = self.config
@@ -153,6 +154,18 @@ class McapRecorder:
                 raise RuntimeError(f"add listeners before the first write: {self._messages_written} messages already "
                                    "written, and a listener must see the capture from seq 0")
             self._listeners.append(listener)
+
+    def annotate(self, custom_data: Mapping[str, str]) -> None:
+        """Entries for metadata.yaml's custom_data, written with it from now on (at the latest by
+        close()): what the capture's writer knows about it that its messages do not say
+        (shared/capture/received.py). The disk watch's own keys are refused."""
+        reserved = set(custom_data) & {PAUSES_KEY, STOPPED_KEY}
+        if reserved:
+            raise ValueError(f"custom_data keys {sorted(reserved)} are the recorder's own")
+        with uninterrupted, self._lock:
+            if self._closed:
+                raise RecorderClosedError(f"capture {self.capture_dir} is closed; annotate it before close()")
+            self._annotations.update({str(k): str(v) for k, v in custom_data.items()})
 
     def sync(self) -> None:
         """Close the open chunk and fsync now (the writer calls this itself every fsync_interval_s)."""
@@ -349,7 +362,7 @@ class McapRecorder:
         log.info("finished %s: %d messages, %d bytes", current.path, current.message_count, current.size_bytes)
 
     def _write_metadata(self, with_open_file: bool = False) -> None:
-        custom = pauses_to_custom_data(self._disk.pauses, self._stopped)
+        custom = {**self._annotations, **pauses_to_custom_data(self._disk.pauses, self._stopped)}
         files = list(self._closed_files)
         if with_open_file:  # the file being written (or the one this write opens) is part of the capture
             files.append(self._current or FileRecord(capture_file_name(self.name, len(self._closed_files))))

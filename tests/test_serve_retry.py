@@ -60,3 +60,19 @@ def test_with_retry_off_a_failed_run_waits_for_the_robots_next_appearance(tmp_pa
     assert starts(said) == 1 and "trying again" not in said.getvalue()
     service._events.extend([("scout", False), ("scout", True)])  # it comes back: a new session
     assert step_until(service, lambda: starts(said) == 2), said.getvalue()
+
+
+def test_after_retry_limit_failures_in_a_row_the_robot_waits_for_its_next_appearance(tmp_path):
+    """Each failed run keeps its own copy of what it received: retries without end would fill the disk."""
+    service, said = serve(tmp_path, retry_initial_s=0.1, retry_max_s=0.1, retry_limit=2)
+    service._events.append(("scout", True))
+    assert step_until(service, lambda: "more than retry_limit 2" in said.getvalue()), said.getvalue()
+    until = time.monotonic() + 1.0  # ten times the wait between retries
+    while time.monotonic() < until:
+        service.step()
+        time.sleep(0.05)
+    assert starts(said) == 3 and not service._retry_at and not service._active  # the first run and two retries
+    assert "3 failed runs in a row, more than retry_limit 2; not starting it again until the robot next appears" in said.getvalue()
+    service._events.extend([("scout", False), ("scout", True)])  # it comes back: a new session, and retries again
+    assert step_until(service, lambda: said.getvalue().count("more than retry_limit 2") == 2), said.getvalue()
+    assert starts(said) == 6

@@ -67,6 +67,11 @@ class ServeConfig:
     retry_max_s; the new run backfills the capture from the agent. 0 = never retry."""
     retry_max_s: float = 600.0
     """Longest wait before starting a failed robot's run again, seconds."""
+    retry_limit: int = 5
+    """Failed runs in a row after which a robot's run is not started again until the robot next
+    appears. Each failed run keeps the capture it received, and the next one backfills the capture
+    from its start into a new run directory: a build that fails the same way every time would
+    otherwise copy the capture again every retry_max_s until the disk is full."""
 
     def __post_init__(self) -> None:
         for robot in self.robots:
@@ -74,6 +79,8 @@ class ServeConfig:
         for name in ("stop_timeout_s", "poll_s", "retry_max_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"ServeConfig.{name} must be > 0 seconds, got {getattr(self, name)!r}")
+        if isinstance(self.retry_limit, bool) or not isinstance(self.retry_limit, int) or self.retry_limit < 0:
+            raise ConfigError(f"ServeConfig.retry_limit must be an integer >= 0, got {self.retry_limit!r}")
         if self.retry_initial_s < 0:
             raise ConfigError(f"ServeConfig.retry_initial_s must be >= 0 seconds (0 = never retry), got {self.retry_initial_s!r}")
         if self.progress_every_s < 0:

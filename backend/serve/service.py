@@ -9,8 +9,8 @@
     finish      the process ends: complete, incomplete (kept and marked), or failed (kept and marked)
     next        the agent restarted under the same name (the run says superseded_by): a new run at once;
                 a run that failed while its robot is still announced: a new run after retry_initial_s,
-                doubled per failure in a row (retry_max_s at most); otherwise the robot's next
-                appearance starts the next run
+                doubled per failure in a row (retry_max_s at most, retry_limit times at most); otherwise
+                the robot's next appearance starts the next run
 
 Each run is a process of its own, so one robot's crash, memory or stuck provider never touches
 another's run. Captures already received whole are never followed again (source.ignore_captures),
@@ -123,6 +123,7 @@ class Serve:
             if present and not was:
                 self.say(f"robot {robot} appeared")
                 self._retry_at.pop(robot, None)
+                self._failures.pop(robot, None)  # retries count within one appearance (retry_limit)
                 if robot not in self._active:
                     self._guarded(robot, "start a run", self._start, robot)
             elif was and not present:
@@ -151,6 +152,11 @@ class Serve:
         """A run of `robot` failed: start it again later, if it is still there (see ServeConfig.retry_initial_s)."""
         failures = self._failures[robot] = self._failures.get(robot, 0) + 1
         if not self.config.retry_initial_s or not self._present.get(robot):
+            return
+        if failures > self.config.retry_limit:
+            self.say(f"robot {robot}: {failures} failed runs in a row, more than retry_limit {self.config.retry_limit}; "
+                     "not starting it again until the robot next appears (each failed run keeps what it received; "
+                     "see its live.log)")
             return
         delay = min(self.config.retry_initial_s * 2 ** (failures - 1), self.config.retry_max_s)
         self._retry_at[robot] = time.monotonic() + delay

@@ -2,7 +2,8 @@
 
 Hand-built scenes with known answers, run through the edges stage (build_edges) with the real
 judge: a mug beside a stack of papers whose cloud runs out under the mug at the table's level
-(the 7-Scenes kitchen's error), a mug on a book that really is a layer, and the boundary.
+(the 7-Scenes kitchen's error), a mug on a book that really is a layer, and the boundary. Then
+the twelve synthetic worlds' ground-truth geometry, with and without the rule.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from backend.edges.layers import settle_layers
 from backend.mapping.objects import MapObject
 from backend.semantics.stage import ObjectSemantics
 from backend.types import Edge
-from tests.test_edges import box_surface, table_top_and_legs
+from tests.test_edges import _BACKWARD, _FORWARD, box_surface, part_surface, summary, table_top_and_legs
 
 TABLE_TOP = 0.75
 
@@ -96,3 +97,45 @@ class _Id:
 
     def __init__(self, id: int) -> None:
         self.id = id
+
+
+WORLDS = [(scene, seed) for scene in ("kitchen", "office", "living_room") for seed in (3, 7, 11, 19)]
+
+
+def test_on_twelve_synthetic_worlds_the_rule_only_takes_back_wrong_claims():
+    """Each world's objects sampled on their true surfaces (as tests/test_edges.py's kitchen test):
+    the pairwise answers, then `settle`. Measured: 8 claims taken back in 6 of the 12 worlds,
+    every one wrong by the ground truth and every one the same case, an orange in a bowl "on" the
+    table or counter under the bowl (the generator's only nested support); the rule's other
+    branch, a thin thing beside a whose cloud runs under it (the real kitchen's), does not occur
+    in these worlds. Only kitchen 7 was looked at when the rule was made."""
+    from shared.sim.scenes import generate_world
+
+    from backend.edges import candidate_pairs
+
+    judge = GeometricRelationJudge()
+    taken_back = []
+    for scene, seed in WORLDS:
+        world = generate_world(scene, seed)
+        objects = []
+        for obj in world.objects_of_interest():
+            spacing = float(np.clip(0.02 * np.sqrt(np.linalg.norm(obj.extent)), 0.006, 0.02))
+            objects.append(summary(obj.id, np.vstack([part_surface(p, spacing) for p in obj.parts]), obj.category))
+        truth = {(r.subject, r.object): r.relation for r in world.relations}
+        edges = []
+        for i, j in candidate_pairs(objects):
+            a, b = objects[i], objects[j]
+            answer = judge.relate(a, b)
+            if answer.relation in _FORWARD:
+                edges.append(Edge(a.id, b.id, _FORWARD[answer.relation], answer.reason))
+            elif answer.relation in _BACKWARD:
+                edges.append(Edge(b.id, a.id, _BACKWARD[answer.relation], answer.reason))
+        settled = judge.settle(edges, objects)
+        for before, after in zip(edges, settled):
+            assert (before.source, before.target) == (after.source, after.target)
+            if before.relation != after.relation:
+                assert after.relation == "near", after
+                right = truth.get((before.source, before.target)) == before.relation
+                taken_back.append((scene, seed, before.source, before.target, before.relation, right))
+    assert len(taken_back) >= 6, taken_back  # the rule has something to do in these worlds
+    assert not [t for t in taken_back if t[-1]], "a right claim was taken back"

@@ -220,6 +220,11 @@ def eval_command(args: Sequence[str]) -> int:
     print(score.markdown())
     for node in score.oversize:
         print(f"  oversize: node {node['id']} {node['caption']!r}, {node['longest_side_m']:.2f} m")
+    wrong = [e for e in score.edge_scores if not e.correct and e.relation != "near"]
+    for edge in wrong[:10]:
+        print(f"  wrong edge: {edge.text}")
+    if len(wrong) > 10:
+        print(f"  ... and {len(wrong) - 10} more wrong on, in or part-of edges (see the JSON's edge_scores)")
     for miss in score.missed_relations[:10]:
         print(f"  missed relation: {miss['text']}")
     if len(score.missed_relations) > 10:

@@ -166,6 +166,14 @@ def test_relation_precision_and_recall(tmp_path, gt):
     # without the one "near": of the 4 edges that claim on or in, 2 are right
     assert (score.contact_edges, score.correct_contact_edges) == (4, 2)
     assert score.contact_relation_precision == pytest.approx(2 / 4)
+    # each scored edge says what the ground truth records between its two objects
+    by_edge = {(e.source, e.relation, e.target): e for e in score.edge_scores}
+    assert set(by_edge) == {(1, "on", 2), (2, "near", 1), (1, "in", 2), (2, "on", 3), (4, "on", 2)}
+    assert [k for k, e in by_edge.items() if e.correct] == [(1, "on", 2), (2, "near", 1), (2, "on", 3)]
+    assert by_edge[(1, "in", 2)].recorded == ["on"] and by_edge[(2, "near", 1)].recorded == ["<- on"]
+    assert by_edge[(2, "on", 3)].structural and not by_edge[(1, "on", 2)].structural
+    assert by_edge[(1, "in", 2)].text.startswith("cup (1, ") and by_edge[(1, "in", 2)].text.endswith("records on")
+    assert json.loads(json.dumps(score.to_dict()))["edge_scores"][0]["source"] == 1
 
 
 def test_f1_counts_one_node_per_object_so_a_duplicate_costs_like_a_wrong_node(tmp_path, gt):
@@ -238,10 +246,13 @@ def test_bad_ground_truth_names_the_file_and_field(tmp_path, text, message):
 
 def test_eval_command_prints_and_writes_the_scores(tmp_path, capsys):
     run = write_run(tmp_path / "run", [(1, "mug", grid(CUP)), (2, "table", grid(TABLE)), (3, "object", grid(CHAIR))],
-                    [(1, "on", 2)])
+                    [(1, "on", 2), (3, "on", 2), (3, "near", 2)])
     assert rag3dsg(["eval", str(run), "--gt", str(FIXTURE)]) == 0
     out = capsys.readouterr().out
     assert "strict node precision 0.667 (2/3" in out and "| cup | 1 | 1 | 1 | 1 | 1 |" in out
+    # the wrong on/in/part-of edges, with what the file records instead; a wrong or right "near" is not listed
+    assert [line.strip() for line in out.splitlines() if "wrong edge" in line] == [
+        "wrong edge: object (3, chair 4) on table (2, dining table 1): ground truth records near"]
     saved = json.loads((run / "eval.json").read_text())
     assert saved["correct_nodes"] == 2 and saved["recall"] == pytest.approx(2 / 3)
     assert rag3dsg(["eval", str(run), "--gt", str(FIXTURE), "--out", str(tmp_path / "e.json"), "--score.min-purity", "1.1"]) == 0

@@ -69,6 +69,7 @@ from typing import Optional
 import numpy as np
 
 from backend.eval.ground_truth import GroundTruth, GroundTruthObject
+from backend.eval.relation_scoring import EdgeScore, score_relations
 from backend.semantics.lexicon import canonical, generic_of, normalize, names_category
 from backend.semantics.lexicon import is_abstention as lexicon_abstains
 from shared.errors import ConfigError, InputError
@@ -177,6 +178,8 @@ class GraphScore:
     """Scored edges whose relation is "on", "in" or "part of" (not "near")."""
     correct_contact_edges: int = 0
     contact_relation_precision: float = float("nan")
+    edge_scores: list[EdgeScore] = field(default_factory=list)
+    """Every scored edge, right or wrong, with what the ground truth records between its two objects."""
 
     def summary(self) -> str:
         """One paragraph of the headline figures."""
@@ -362,33 +365,8 @@ def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: O
     ]
 
     match = {s.id: s.gt_id for s in scores}
-    gt_rel: dict[tuple[int, int], set[str]] = {}
-    for r in gt.relations:
-        gt_rel.setdefault((r.subject, r.object), set()).add(r.relation)
-    scored_edges = correct_edges = structural_edges = correct_object_edges = contact_edges = correct_contact_edges = 0
-    found_edges: set[tuple[int, str, int]] = set()
-    for edge in graph.edges:
-        a, b = match.get(edge.source), match.get(edge.target)
-        if a is None or b is None or a == b:
-            continue
-        scored_edges += 1
-        found_edges.add((a, edge.relation, b))
-        forward = gt_rel.get((a, b), set())
-        right = edge.relation in forward or (edge.relation == "near" and bool(forward or gt_rel.get((b, a))))
-        correct_edges += right
-        if edge.relation != "near":
-            contact_edges += 1
-            correct_contact_edges += right
-        if objects[a].structural or objects[b].structural:
-            structural_edges += 1
-        else:
-            correct_object_edges += right
-    scored_relations = [r for r in gt.relations if r.subject in mapped_ids and r.object in mapped_ids]
-    missed = [
-        {"subject": r.subject, "relation": r.relation, "object": r.object,
-         "text": f"{objects[r.subject].category} ({r.subject}) {r.relation} {objects[r.object].category} ({r.object})"}
-        for r in scored_relations if (r.subject, r.relation, r.object) not in found_edges
-    ]
+    captions = {n.id: n.caption for n in graph.nodes}
+    edges = score_relations(graph.edges, match, captions, objects, gt.relations, mapped_ids)
 
     rows = []
     for category in sorted({o.category for o in scope}):
@@ -414,17 +392,19 @@ def score_graph(graph, points: dict[int, np.ndarray], gt: GroundTruth, config: O
         gt_in_scope=len(scope), recalled=recalled, recall=_ratio(recalled, len(scope)),
         mapped=mapped, mapped_recall=_ratio(mapped, len(scope)),
         nodes_per_object=_ratio(len(on_objects), distinct), oversize=oversize,
-        edges=len(graph.edges), scored_edges=scored_edges, correct_edges=correct_edges,
-        relation_precision=_ratio(correct_edges, scored_edges),
-        gt_relations_scored=len(scored_relations), gt_relations_found=len(scored_relations) - len(missed),
-        relation_recall=_ratio(len(scored_relations) - len(missed), len(scored_relations)), missed_relations=missed,
+        edges=len(graph.edges), scored_edges=edges.scored, correct_edges=edges.correct,
+        relation_precision=_ratio(edges.correct, edges.scored),
+        gt_relations_scored=edges.scored_relations, gt_relations_found=edges.scored_relations - len(edges.missed),
+        relation_recall=_ratio(edges.scored_relations - len(edges.missed), edges.scored_relations),
+        missed_relations=edges.missed,
         categories=rows, node_scores=scores,
         objects_found=len(recalled_ids), duplicate_nodes=len(correct) - len(recalled_ids),
         f1_precision=f1_precision, f1_recall=f1_recall, f1=f1,
-        structural_edges=structural_edges,
-        object_relation_precision=_ratio(correct_object_edges, scored_edges - structural_edges),
-        contact_edges=contact_edges, correct_contact_edges=correct_contact_edges,
-        contact_relation_precision=_ratio(correct_contact_edges, contact_edges),
+        structural_edges=edges.structural,
+        object_relation_precision=_ratio(edges.correct_between_objects, edges.scored - edges.structural),
+        contact_edges=edges.contact, correct_contact_edges=edges.correct_contact,
+        contact_relation_precision=_ratio(edges.correct_contact, edges.contact),
+        edge_scores=edges.edges,
     )
 
 

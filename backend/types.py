@@ -197,6 +197,6 @@ class RelationJudge(ABC):
 
     def settle(self, edges: list[Edge], objects: list[ObjectSummary]) -> list[Edge]:
         """The edges of the whole scene, once every pair has been answered: a judge that can tell
-        from three objects what two cannot (backend/edges/layers.py) revises them; by default
+        from three objects what two cannot (backend/edges/settle.py) revises them; by default
         they stand as answered."""
         return edges

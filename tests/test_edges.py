@@ -322,7 +322,7 @@ def test_kitchen_relations_recovered_from_geometry():
     part-of relations (19 on, 1 in, 8 part of) found with the right type and direction, and all 28
     such edges predicted are right. The pairwise answers alone predict 29: an orange in a bowl,
     1.2 cm above the counter under the bowl, also rests on the counter within the support gap;
-    the judge's `settle` (rule 6, backend/edges/layers.py) finds the bowl's bottom between them
+    the judge's `settle` (rule 6, backend/edges/settle.py) finds the bowl's bottom between them
     and makes that edge "near", as the ground truth has it. "near": 48 of the 104 ground-truth
     pairs (its generator calls boxes up to 0.5 m apart near, our reach is 0.13-0.29 m, see
     backend/edges/candidates.py), and all 48 predicted "near" edges are ground-truth near pairs.

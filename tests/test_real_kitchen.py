@@ -111,7 +111,7 @@ def test_on_the_real_kitchen_the_mug_beside_the_papers_is_on_the_table_not_on_th
         kitchen_capture, team_shared, tmp_path):
     """The mug at the table's left end stands beside the stack of papers (frames 0 and 110): the
     papers' cloud runs out onto the table around the mug, at the table's level, and pairwise the
-    mug rested on both. Rule 6 (backend/edges/layers.py) keeps it on the table. Control: with the
+    mug rested on both. Rule 6 (backend/edges/settle.py) keeps it on the table. Control: with the
     rule off, something is "on" a book."""
     def on_books(settle: bool) -> list[str]:
         config = kitchen_build_config(kitchen_capture, tmp_path / f"run-{settle}", team_shared)

@@ -45,13 +45,16 @@ order (the first that holds wins, a before b at each step):
    the mapping's delta_sample), so "near" reaches exactly as far as the candidate search.
 5. none: farther apart than that.
 
-6. layers, once every pair is answered (`settle`, backend/edges/layers.py): where a rests on both
+6. layers, once every pair is answered (`settle`, backend/edges/settle.py): where a rests on both
    b and c and b rests on c, the heights under a say which one carries it. If b's top there
    stands at least `min_layer_m` above c's, b lies between them and a's edge to c becomes "near"
    (an orange in a thin-bottomed bowl on a counter rested on the counter too, within the support
    gap); if not, b's points under a are at c's level and a's edge to b becomes "near" (on the
    7-Scenes kitchen a mug standing beside a stack of papers, and one stack beside the other,
    came out "on" the stack, whose cloud ran out onto the table around them).
+7. parts of one whole, after rule 6 (`settle`): an "on" or "in" between two objects that are each
+   "part of" the same third becomes "near", since that whole holds both (the demo office's
+   drawer fronts, each one's bottom on the top of the one below, came out "on" each other).
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.edges.candidates import EdgeCandidateConfig, cloud_distance, mapping_delta_sample
-from backend.edges.layers import settle_layers
+from backend.edges.settle import settle_layers, settle_parts
 from backend.semantics.lexicon import can_be_part
 from backend.types import Edge, ObjectSummary, RelationAnswer, RelationJudge
 from shared.errors import ConfigError
@@ -96,7 +99,9 @@ class GeometricRuleConfig:
     the mugs and books on the table have 0.00-0.23 (misregistered depth of the mug in the table's
     cloud), the two chairs pushed under it 0.91-0.98; 1 disables the test."""
     settle_layers: bool = True
-    """Apply rule 6 once every pair is answered; False leaves the pairwise answers as they are."""
+    """Apply rule 6 (layers) once every pair is answered; False leaves those answers as they are."""
+    settle_parts: bool = True
+    """Apply rule 7 (parts of one whole hold nothing of each other) after rule 6."""
     min_layer_m: float = 0.01
     """Where a rests on b and on c and b rests on c (rule 6), how far b's top under a must stand above
     c's for b to lie between them, metres: thinner than about the depth noise at a table's distance
@@ -244,10 +249,13 @@ class GeometricRelationJudge(RelationJudge):
         return RelationAnswer("none", f"none: closest points farther apart than the {reach:.3f} m threshold")
 
     def settle(self, edges: list[Edge], objects: list[ObjectSummary]) -> list[Edge]:
-        """Rule 6 (see the module docs) over the scene's edges."""
-        if not self.config.settle_layers:
-            return list(edges)
-        return settle_layers(edges, objects, self.support_top, self.config.min_layer_m)
+        """Rules 6 and 7 (see the module docs) over the scene's edges."""
+        settled = list(edges)
+        if self.config.settle_layers:
+            settled = settle_layers(settled, objects, self.support_top, self.config.min_layer_m)
+        if self.config.settle_parts:
+            settled = settle_parts(settled)
+        return settled
 
     def support_top(self, a: ObjectSummary, b: ObjectSummary) -> float | None:
         """The height of b's top under a's footprint (rule 3's), or None where b has no points there."""

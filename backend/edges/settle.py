@@ -1,9 +1,16 @@
-"""Which of two supporters carries an object: the geometric judge's rule 6 (see geometric_rules).
+"""What three objects tell that two cannot: the geometric judge's rules 6 and 7 (see geometric_rules).
 
-The pairwise rules call a "on" everything whose top lies within the support gap of a's bottom
-under a's footprint. Where that is both b and c, and b itself rests on c, the pair (a, b) alone
-cannot say whether b lies between a and c or only reaches under a's edge at c's level. The heights
-under a can: b's top there either stands a layer's thickness above c's, or it does not.
+The pairwise rules answer each pair alone. Two of their errors show only with a third object:
+
+- rule 6, layers: the pairwise rules call a "on" everything whose top lies within the support gap
+  of a's bottom under a's footprint. Where that is both b and c, and b itself rests on c, the
+  pair (a, b) alone cannot say whether b lies between a and c or only reaches under a's edge at
+  c's level. The heights under a can: b's top there either stands a layer's thickness above
+  c's, or it does not (`settle_layers`).
+- rule 7, parts of one whole: two drawer fronts of one cabinet, one above the other, have the
+  upper's bottom on the lower's top, and pairwise the upper is "on" the lower. Where a and b are
+  each "part of" the same c, c holds both, and an "on" or "in" between them becomes "near"
+  (`settle_parts`).
 """
 
 from __future__ import annotations
@@ -48,3 +55,24 @@ def settle_layers(edges: Sequence[Edge], objects: Sequence[ObjectSummary], suppo
                                        f"{min_layer_m:.3f} m of a layer: {a} stands on {c} beside {b}")
     return [Edge(e.source, e.target, "near", demoted[(e.source, e.target)]) if (e.source, e.target) in demoted else e
             for e in edges]
+
+
+HOLDING = ("on", "in")
+"""Relations by which one part would hold another; between parts of one whole they become "near"."""
+
+
+def settle_parts(edges: Sequence[Edge]) -> list[Edge]:
+    """`edges` with every "on" or "in" between two parts of the same whole made "near" (rule 7)."""
+    wholes: dict[int, set[int]] = {}
+    for e in edges:
+        if e.relation == "part of":
+            wholes.setdefault(e.source, set()).add(e.target)
+    settled = []
+    for e in edges:
+        shared = sorted(wholes.get(e.source, set()) & wholes.get(e.target, set()))
+        if e.relation in HOLDING and shared:
+            e = Edge(e.source, e.target, "near",
+                     f"parts: {e.source} and {e.target} are both part of {shared[0]}, which holds them; pairwise "
+                     f"{e.source} was {e.relation} {e.target} ({e.reason})")
+        settled.append(e)
+    return settled

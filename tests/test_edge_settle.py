@@ -1,9 +1,10 @@
-"""Rule 6 of the geometric judge (backend/edges/layers.py): of two supporters, the one that carries.
+"""Rules 6 and 7 of the geometric judge (backend/edges/settle.py): what three objects tell.
 
 Hand-built scenes with known answers, run through the edges stage (build_edges) with the real
 judge: a mug beside a stack of papers whose cloud runs out under the mug at the table's level
-(the 7-Scenes kitchen's error), a mug on a book that really is a layer, and the boundary. Then
-the twelve synthetic worlds' ground-truth geometry, with and without the rule.
+(the 7-Scenes kitchen's error), a mug on a book that really is a layer, and the boundary (rule
+6); two drawer fronts of one cabinet, one above the other (rule 7). Then the twelve synthetic
+worlds' ground-truth geometry, with and without the rules.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pytest
 
 from backend.edges import GeometricRelationJudge, GeometricRuleConfig
 from backend.edges.build import build_edges
-from backend.edges.layers import settle_layers
+from backend.edges.settle import settle_layers
 from backend.mapping.objects import MapObject
 from backend.semantics.stage import ObjectSemantics
 from backend.types import Edge
@@ -102,21 +103,46 @@ class _Id:
 WORLDS = [(scene, seed) for scene in ("kitchen", "office", "living_room") for seed in (3, 7, 11, 19)]
 
 
-def test_on_twelve_synthetic_worlds_the_rule_only_takes_back_wrong_claims():
+def test_two_drawer_fronts_of_one_cabinet_are_near_each_other_not_one_on_the_other():
+    cabinet = box_surface([0.0, 0.0, 0.0], [0.46, 0.6, 0.7])
+    lower = box_surface([0.01, -0.02, 0.02], [0.45, 0.0, 0.34], spacing=0.008)
+    upper = box_surface([0.01, -0.02, 0.35], [0.45, 0.0, 0.68], spacing=0.008)
+    objects, semantics = scene(("filing cabinet", cabinet), ("drawer", lower), ("drawer", upper))
+    got = relations(objects, semantics)
+    assert got[(1, 0)] == "part of" and got[(2, 0)] == "part of"
+    assert got[(2, 1)] == "near"
+    edges = build_edges(objects, semantics, GeometricRelationJudge())
+    reason = next(e.reason for e in edges if (e.source, e.target) == (2, 1))
+    assert reason.startswith("parts: 2 and 1 are both part of 0, which holds them; pairwise 2 was on 1 (support:")
+    # The control: without rule 7 the upper front rests on the lower one.
+    assert relations(objects, semantics, settle_parts=False)[(2, 1)] == "on"
+    # A box standing on the cabinet's top is part of nothing, and stays on it.
+    box = box_surface([0.1, 0.1, 0.7], [0.3, 0.3, 0.9])
+    objects, semantics = scene(("filing cabinet", cabinet), ("drawer", upper), ("box", box))
+    assert relations(objects, semantics)[(2, 0)] == "on"
+
+
+WORLDS = [(scene, seed) for scene in ("kitchen", "office", "living_room") for seed in (3, 7, 11, 19)]
+
+
+def test_on_twelve_synthetic_worlds_the_rules_only_take_back_wrong_claims():
     """Each world's objects sampled on their true surfaces (as tests/test_edges.py's kitchen test):
-    the pairwise answers, then `settle`. Measured: 8 claims taken back in 6 of the 12 worlds,
-    every one wrong by the ground truth and every one the same case, an orange in a bowl "on" the
-    table or counter under the bowl (the generator's only nested support); the rule's other
-    branch, a thin thing beside a whose cloud runs under it (the real kitchen's), does not occur
-    in these worlds. Only kitchen 7 was looked at when the rule was made."""
+    the pairwise answers, then `settle`. Measured: 38 claims taken back in 10 of the 12 worlds,
+    every one wrong by the ground truth and none found before and lost after. Rule 6 takes back 8,
+    all the same case, an orange in a bowl "on" the table or counter under the bowl (the
+    generator's only nested support; the rule's other branch, a thin thing beside a whose cloud
+    runs under it, the real kitchen's, does not occur here); rule 7 takes back 30, all a drawer
+    front "on" the one below it in the offices' desks and filing cabinets. Only kitchen 7 (rule 6)
+    and the demo's office 7 (rule 7, on its fused map) were looked at when the rules were made."""
     from shared.sim.scenes import generate_world
 
     from backend.edges import candidate_pairs
 
     judge = GeometricRelationJudge()
     taken_back = []
-    for scene, seed in WORLDS:
-        world = generate_world(scene, seed)
+    for scene_name, seed in WORLDS:
+        world = generate_world(scene_name, seed)
+        category = {obj.id: obj.category for obj in world.objects_of_interest()}
         objects = []
         for obj in world.objects_of_interest():
             spacing = float(np.clip(0.02 * np.sqrt(np.linalg.norm(obj.extent)), 0.006, 0.02))
@@ -130,12 +156,13 @@ def test_on_twelve_synthetic_worlds_the_rule_only_takes_back_wrong_claims():
                 edges.append(Edge(a.id, b.id, _FORWARD[answer.relation], answer.reason))
             elif answer.relation in _BACKWARD:
                 edges.append(Edge(b.id, a.id, _BACKWARD[answer.relation], answer.reason))
-        settled = judge.settle(edges, objects)
-        for before, after in zip(edges, settled):
+        for before, after in zip(edges, judge.settle(edges, objects)):
             assert (before.source, before.target) == (after.source, after.target)
             if before.relation != after.relation:
                 assert after.relation == "near", after
                 right = truth.get((before.source, before.target)) == before.relation
-                taken_back.append((scene, seed, before.source, before.target, before.relation, right))
-    assert len(taken_back) >= 6, taken_back  # the rule has something to do in these worlds
+                taken_back.append((after.reason.split(":")[0], category[before.source], right))
     assert not [t for t in taken_back if t[-1]], "a right claim was taken back"
+    by_rule = {rule: sorted({c for r, c, _ in taken_back if r == rule}) for rule in ("layer", "parts")}
+    assert by_rule == {"layer": ["orange"], "parts": ["drawer"]}, taken_back  # each rule has its case to do here
+    assert len(taken_back) >= 30

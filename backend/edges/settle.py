@@ -20,7 +20,7 @@ from typing import Callable, Optional, Sequence
 from backend.types import Edge, ObjectSummary
 
 RESTING = ("on", "in")
-"""Relations by which one object rests on another (an item "in" a bowl rests on its bottom)."""
+"""Relations by which one object rests on, or is held by, another (an item "in" a bowl rests on its bottom)."""
 
 SupportTop = Callable[[ObjectSummary, ObjectSummary], Optional[float]]
 """(a, b) -> the height of b's top under a's footprint, None where b has no points there."""
@@ -46,7 +46,7 @@ def settle_layers(edges: Sequence[Edge], objects: Sequence[ObjectSummary], suppo
                 if top_b is None or top_c is None:
                     continue
                 lift = top_b - top_c
-                heights = (f"{b}'s top under it (z={top_b:.3f} m) stands {lift:.3f} m above {c}'s (z={top_c:.3f} m)")
+                heights = f"under it {b}'s top (z={top_b:.3f} m) is {lift:+.3f} m from {c}'s (z={top_c:.3f} m)"
                 if lift >= min_layer_m:
                     demoted[(a, c)] = (f"layer: {a} rests on {b} and on {c}, which carries {b}; {heights}, at least the "
                                        f"{min_layer_m:.3f} m of a layer: {b} carries {a}, which is near {c}")
@@ -55,10 +55,6 @@ def settle_layers(edges: Sequence[Edge], objects: Sequence[ObjectSummary], suppo
                                        f"{min_layer_m:.3f} m of a layer: {a} stands on {c} beside {b}")
     return [Edge(e.source, e.target, "near", demoted[(e.source, e.target)]) if (e.source, e.target) in demoted else e
             for e in edges]
-
-
-HOLDING = ("on", "in")
-"""Relations by which one part would hold another; between parts of one whole they become "near"."""
 
 
 def settle_parts(edges: Sequence[Edge]) -> list[Edge]:
@@ -70,7 +66,7 @@ def settle_parts(edges: Sequence[Edge]) -> list[Edge]:
     settled = []
     for e in edges:
         shared = sorted(wholes.get(e.source, set()) & wholes.get(e.target, set()))
-        if e.relation in HOLDING and shared:
+        if e.relation in RESTING and shared:
             e = Edge(e.source, e.target, "near",
                      f"parts: {e.source} and {e.target} are both part of {shared[0]}, which holds them; pairwise "
                      f"{e.source} was {e.relation} {e.target} ({e.reason})")

@@ -131,8 +131,14 @@ def live_command(args: Sequence[str]) -> int:
         print(f"rag3dsg live: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        import json
+
+        try:  # a signal held over the run's last writes comes after them: the run may have ended otherwise
+            state = json.loads((Path(config.out) / "status.json").read_text(encoding="utf-8"))["state"]
+        except (OSError, ValueError, KeyError, TypeError):
+            state = "interrupted"
         print(f"rag3dsg live: stopped; the capture received so far is kept in {config.capture} "
-              f"({config.out}/status.json: interrupted)", file=sys.stderr)
+              f"({config.out}/status.json: {state})", file=sys.stderr)
         return 130
     finally:
         for signum, handler in previous.items():

@@ -36,6 +36,7 @@ from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
 from shared.atomic_file import atomic_path
 from shared.capture.received import LostSpan, ReceivedStream
+from shared.interrupts import uninterrupted
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.progress import describe, is_terminal
 from shared.errors import ConfigError
@@ -234,6 +235,29 @@ def describe_incompleteness(stream: LiveSourceStats) -> str:
     return "; ".join(problems) or "see stream.json"
 
 
+def _record_the_end(robot: str, out: Path, stream: LiveSourceStats, kept: _Keep, recorder: McapRecorder,
+                    display: _Progress, final: str, problem: str) -> tuple[str, str]:
+    """Close the kept capture (saying where it came from and what it lacks), write stream.json and
+    the final status; returns the final (state, problem)."""
+    complete = stream.complete and final == "complete"
+    if not recorder.closed:
+        recorder.annotate(ReceivedStream(
+            robot, stream.capture_id, complete, tuple(LostSpan(r.first_seq, r.last_seq, r.reason) for r in stream.lost),
+            "" if complete else (describe_incompleteness(stream) if final == "complete" else problem)).to_custom_data())
+    recorder.close()
+    summary = {"robot": robot, "complete": complete,
+               "capture": None if stream.capture_id is None else f"{stream.capture_id:016x}",
+               "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
+               "skipped_low_disk": recorder.stats().skipped_low_disk, "kept_stopped": recorder.stopped_reason,
+               **asdict(stream)}
+    with atomic_path(out / "stream.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    if final == "complete" and not stream.complete:
+        final, problem = "incomplete", describe_incompleteness(stream)
+    display.write_status(final, problem)
+    return final, problem
+
+
 def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | None = None) -> LiveResult:
     """Follow `config.source.robot`'s capture to its end and build its graph (see the module docstring)."""
     out = Path(config.out)
@@ -272,24 +296,12 @@ def run_live(config: LiveConfig, progress: Callable[[str, int, int], None] | Non
         problem = f"{type(error).__name__}: {error}"
         raise
     finally:
-        source.close()
+        source.close()  # may wait on the network: a second Ctrl-C still interrupts it
         stream = source.snapshot()
-        if not recorder.closed:  # the kept capture says itself where it came from and what it lacks
-            recorder.annotate(ReceivedStream(
-                config.source.robot, stream.capture_id, stream.complete and final == "complete",
-                tuple(LostSpan(r.first_seq, r.last_seq, r.reason) for r in stream.lost),
-                "" if stream.complete and final == "complete" else
-                (describe_incompleteness(stream) if final == "complete" else problem)).to_custom_data())
-        recorder.close()
-        summary = {"robot": config.source.robot, "complete": stream.complete and final == "complete",
-                   "capture": None if stream.capture_id is None else f"{stream.capture_id:016x}",
-                   "kept_messages": kept.written, "unknown_topics": kept.unknown_topics,
-                   "skipped_low_disk": recorder.stats().skipped_low_disk, "kept_stopped": recorder.stopped_reason,
-                   **asdict(stream)}
-        (out / "stream.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-        if final == "complete" and not stream.complete:
-            final, problem = "incomplete", describe_incompleteness(stream)
-        display.write_status(final, problem)
+        # Local writes only, and held against Ctrl-C and SIGTERM until all are done: the kept
+        # capture, stream.json and status.json then always say the same thing about the run.
+        with uninterrupted:
+            final, problem = _record_the_end(config.source.robot, out, stream, kept, recorder, display, final, problem)
     if stream.lost:
         log.error("robot %s: %d messages could not be recovered (see %s)", config.source.robot, stream.lost_messages,
                   out / "stream.json")

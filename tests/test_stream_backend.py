@@ -470,6 +470,55 @@ def test_a_kept_capture_short_of_a_lost_range_says_so_itself_in_edge_agent_info(
     assert f"received over the stream from robot {ROBOT} (capture {stream['capture']}): NOT COMPLETE, 3 messages lost in transit in 1 range (seq 20-22" in out
 
 
+@pytest.mark.slow
+def test_a_sigterm_while_the_run_closes_comes_after_the_capture_stream_json_and_status_agree(sim_capture, tmp_path,
+                                                                                               monkeypatch, capsys):
+    """`rag3dsg live` in this (the main) thread, as systemd and `rag3dsg serve` run it; SIGTERM
+    arrives while it closes the kept capture, after the build. The signal is held until the
+    capture, stream.json and status.json are written, then stops the command: all three say the
+    run completed, and the command says so too."""
+    import signal
+
+    from backend.cli import main as rag3dsg
+    from shared.capture.info import capture_info
+
+    original = McapRecorder.close
+
+    def close_with_a_sigterm(recorder):
+        if not recorder.closed:
+            signal.raise_signal(signal.SIGTERM)  # its handler runs at once, inside the close
+        original(recorder)
+
+    monkeypatch.setattr(McapRecorder, "close", close_with_a_sigterm)
+    previous = signal.getsignal(signal.SIGTERM)
+    port = free_tcp_port()
+    agent = AgentDouble(sim_capture, listening(port))
+    run = tmp_path / "live"
+
+    def stream():
+        agent.wait_for_subscriber()
+        agent.publish(range(len(agent.messages)))
+        agent.end()
+
+    publisher = threading.Thread(target=stream, daemon=True)
+    publisher.start()
+    try:
+        code = rag3dsg(["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
+                        "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
+                        "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1",
+                        "--source.start-timeout-s", "20", "--ingest.frame-stride", "3", "perception.segmenter:simulated",
+                        "perception.embedder:simulated", "providers.vlm:simulated", "--viz.no-enabled"])
+    finally:
+        publisher.join(30)
+        agent.close()
+    assert signal.getsignal(signal.SIGTERM) == previous  # the command put the handler back
+    assert code == 130 and "(" + str(run) + "/status.json: complete)" in capsys.readouterr().err
+    assert json.loads((run / "status.json").read_text())["state"] == "complete"
+    assert json.loads((run / "stream.json").read_text())["complete"]
+    assert capture_info(run / "capture").received.complete
+    assert mcap_library_messages(run / "capture") == agent.messages
+
+
 def test_a_restarted_agents_new_capture_is_never_mixed_into_the_followed_one(sim_capture):
     """Sequence numbers restart at 0 with every capture; the capture id keeps them apart."""
     port = free_tcp_port()

@@ -35,7 +35,7 @@ from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
 from shared.atomic_file import atomic_path
-from shared.capture.received import LostSpan, ReceivedStream
+from shared.capture.provenance import LostSpan, ReceivedStream
 from shared.interrupts import uninterrupted
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.progress import describe, is_terminal

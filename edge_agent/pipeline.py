@@ -41,6 +41,7 @@ from edge_agent.queues import SampleQueue
 from edge_agent.sensors.base import (ColorFrame, DepthFrame, ImuSample, OdometrySample, Sample, SensorSource,
                                      TopicMessage)
 from shared.capture.disk_watch import ImagePause
+from shared.capture.provenance import CaptureOrigin
 from shared.capture.recorder import McapRecorder
 from edge_agent.sinks.zenoh_publisher import EdgeStreamer, StreamStats
 from edge_agent.sync.clock import ClockAligner, ClockAlignConfig
@@ -50,6 +51,7 @@ from shared import frames, messages, topics
 from shared.config import save_config
 from shared.messages import Diagnostic, DiagnosticLevel
 from shared.se3 import Pose
+from shared.stream import new_capture_id
 from shared.timeutil import wall_clock_ns
 
 log = logging.getLogger(__name__)
@@ -98,6 +100,9 @@ class EdgePipeline:
         for source in self.sources:
             source.require_present()
         self.recorder = McapRecorder(config.recorder)
+        # The capture's id (the one its stream carries) in its own metadata.yaml, from the start.
+        capture_id = self.streamer.store.capture_id if self.streamer is not None else new_capture_id()
+        self.recorder.annotate(CaptureOrigin(config.robot, capture_id).to_custom_data())
         save_config(config, self.recorder.capture_dir / "agent_config.yaml")
         if self.streamer is not None:
             self.streamer.attach(self.recorder)

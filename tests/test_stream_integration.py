@@ -76,6 +76,12 @@ def test_a_link_cut_mid_run_loses_nothing_and_the_live_graph_equals_the_offline_
     stats = result.stream
     assert stats.received_backfill > 0  # the cut really lost messages, and backfill brought them back
     assert not first_difference(messages(result.capture), messages(captured[0].capture_dir))
+    # The robot's capture and the server's copy name the same capture id, each in its own metadata.yaml.
+    from shared.capture.info import capture_info
+
+    origin, received = capture_info(captured[0].capture_dir).origin, capture_info(result.capture).received
+    assert origin.robot == received.robot == ROBOT and received.complete
+    assert origin.capture_id == received.capture_id == stats.capture_id
 
     offline = build_graph(simulated_build(BuildConfig(capture=captured[0].capture_dir, out=tmp_path / "offline"), frame_stride=5))
     live_graph = SceneGraph.load(tmp_path / "live" / "graph.json")

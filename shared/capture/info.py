@@ -19,7 +19,7 @@ from shared import messages
 from shared.capture.disk_watch import ImagePause, pauses_from_custom_data
 from shared.capture.layout import capture_files, mcap_problem, not_mcap_message
 from shared.capture.metadata import read_custom_data
-from shared.capture.received import ReceivedStream
+from shared.capture.provenance import CaptureOrigin, ReceivedStream
 from shared.capture.reader import BadChunk, has_summary, iter_checked_messages
 from shared.timeutil import NS_PER_SECOND, format_stamp
 from shared.topics import CAMERA_POSE, CAMERA_POSE_STATUS, COLOR_IMAGE
@@ -110,6 +110,8 @@ class CaptureInfo:
     """Why the recorder stopped early (free disk below its hard floor, a full disk); '' when it did not."""
     received: ReceivedStream | None = None
     """For a capture kept by `rag3dsg live` or `serve`: the robot, its capture and what the stream lost."""
+    origin: CaptureOrigin | None = None
+    """For a capture the agent recorded: the robot and the capture id its stream carries."""
 
     @property
     def duration_s(self) -> float:
@@ -176,7 +178,7 @@ def capture_info(path: Path | str, gap_threshold_s: float | None = None,
                        start_ns=min((t.first_ns for t in topics), default=0),
                        end_ns=max((t.last_ns for t in topics), default=0), topics=topics, pose_coverage=coverage,
                        bad_chunks=bad_chunks, image_pauses=pauses, recording_stopped=stopped,
-                       received=ReceivedStream.from_custom_data(custom))
+                       received=ReceivedStream.from_custom_data(custom), origin=CaptureOrigin.from_custom_data(custom))
 
 
 def _topic_info(name: str, msgtype: str, log_times: np.ndarray, gap_threshold_s: float | None,
@@ -212,6 +214,8 @@ def format_capture_info(info: CaptureInfo, max_gaps_listed: int = 10) -> str:
         lines.append(f"images paused for low disk: {pause.describe()}")
     if info.recording_stopped:
         lines.append(f"RECORDING STOPPED EARLY: {info.recording_stopped}")
+    if info.origin is not None:
+        lines.append(info.origin.describe())
     if info.received is not None:
         lines.append(info.received.describe())
     header = ("topic", "type", "count", "rate Hz", "largest gap s", "gaps")

@@ -156,9 +156,9 @@ class McapRecorder:
             self._listeners.append(listener)
 
     def annotate(self, custom_data: Mapping[str, str]) -> None:
-        """Entries for metadata.yaml's custom_data, written with it from now on (at the latest by
-        close()): what the capture's writer knows about it that its messages do not say
-        (shared/capture/received.py). The disk watch's own keys are refused."""
+        """Entries for metadata.yaml's custom_data, written now and with every later metadata.yaml:
+        what the capture's writer knows about it that its messages do not say
+        (shared/capture/provenance.py). The disk watch's own keys are refused."""
         reserved = set(custom_data) & {PAUSES_KEY, STOPPED_KEY}
         if reserved:
             raise ValueError(f"custom_data keys {sorted(reserved)} are the recorder's own")
@@ -166,6 +166,7 @@ class McapRecorder:
             if self._closed:
                 raise RecorderClosedError(f"capture {self.capture_dir} is closed; annotate it before close()")
             self._annotations.update({str(k): str(v) for k, v in custom_data.items()})
+            self._write_metadata(with_open_file=self._current is not None)  # on disk now: a crash keeps it
 
     def sync(self) -> None:
         """Close the open chunk and fsync now (the writer calls this itself every fsync_interval_s)."""

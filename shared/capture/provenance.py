@@ -1,10 +1,17 @@
-"""A capture received over the stream says so itself: from which robot and capture, and what it lacks.
+"""Where a capture came from, in the capture itself (metadata.yaml's custom_data).
 
-`rag3dsg live` and `rag3dsg serve` keep every message they receive as an ordinary capture. When
-the stream lost messages for good, that capture is short of the robot's, and its per-topic MCAP
-sequence numbers (the receiving recorder's own) do not show where. The run folder's stream.json
-says it, but a capture folder copied on its own would not: so the same facts go into the
-capture's metadata.yaml custom_data under RECEIVED_KEY, and `edge-agent info` reports them.
+Two records, under two keys:
+
+- ORIGIN_KEY, written by the agent as it starts recording (`CaptureOrigin`): the robot and the
+  capture id, the id every streamed message of the capture carries. A robot's capture folder and
+  a server's received copy of it can then be matched by id, whatever their folders are called.
+- RECEIVED_KEY, written by `rag3dsg live` and `rag3dsg serve` as they close a received capture
+  (`ReceivedStream`): from which robot and capture it came, and what it lacks. When the stream
+  lost messages for good, that capture is short of the robot's, and its per-topic MCAP sequence
+  numbers (the receiving recorder's own) do not show where. The run folder's stream.json says
+  it, but a capture folder copied on its own would not.
+
+`edge-agent info` reports both; `edge-agent recover` carries them over.
 """
 
 from __future__ import annotations
@@ -18,6 +25,36 @@ log = logging.getLogger(__name__)
 
 RECEIVED_KEY = "rag3dsg.received"
 """metadata.yaml custom_data key of a received capture's record (a JSON object)."""
+ORIGIN_KEY = "rag3dsg.origin"
+"""metadata.yaml custom_data key of the recording robot's record (a JSON object)."""
+
+
+@dataclass(frozen=True)
+class CaptureOrigin:
+    """The robot that recorded a capture, and the capture's id."""
+
+    robot: str
+    capture_id: int
+
+    def to_custom_data(self) -> dict[str, str]:
+        return {ORIGIN_KEY: json.dumps({"robot": self.robot, "capture_id": f"{self.capture_id:016x}"}, sort_keys=True)}
+
+    @classmethod
+    def from_custom_data(cls, custom: Mapping[str, str]) -> Optional[CaptureOrigin]:
+        """The record, None where there is none; a malformed one is named in a warning and left out."""
+        text = custom.get(ORIGIN_KEY)
+        if not text:
+            return None
+        try:
+            record = json.loads(text)
+            return cls(robot=str(record["robot"]), capture_id=int(record["capture_id"], 16))
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            log.warning("metadata.yaml custom_data %s is not a capture origin (%s); left out", ORIGIN_KEY,
+                        type(exc).__name__)
+            return None
+
+    def describe(self) -> str:
+        return f"recorded by robot {self.robot} (capture {self.capture_id:016x})"
 
 
 @dataclass(frozen=True)

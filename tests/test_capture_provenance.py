@@ -1,5 +1,5 @@
-"""A received capture's record of itself (shared/capture/received.py) through the real recorder,
-metadata.yaml, `edge-agent recover` and `edge-agent info`."""
+"""A capture's records of where it came from (shared/capture/provenance.py) through the real
+recorder, metadata.yaml, `edge-agent recover` and `edge-agent info`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import yaml
 
 from shared.capture.disk_watch import PAUSES_KEY
 from shared.capture.info import capture_info, format_capture_info
-from shared.capture.received import RECEIVED_KEY, LostSpan, ReceivedStream
+from shared.capture.provenance import ORIGIN_KEY, RECEIVED_KEY, CaptureOrigin, LostSpan, ReceivedStream
 from shared.capture.recorder import McapRecorder, RecorderClosedError, RecorderConfig
 from shared.capture.recover import recover
 from tests.mcap_util import CapturePlan, planned_messages
@@ -69,3 +69,35 @@ def test_a_malformed_record_is_left_out_with_a_warning(caplog):
     assert ReceivedStream.from_custom_data({RECEIVED_KEY: '{"robot": "alpha"}'}) is None
     assert RECEIVED_KEY in caplog.text and "KeyError" in caplog.text
     assert ReceivedStream.from_custom_data({}) is None
+
+
+def test_the_agent_writes_its_capture_id_into_metadata_yaml_as_it_starts(tmp_path):
+    """Before the first message, and so still there if the agent then dies (recover keeps it)."""
+    recorder = McapRecorder(RecorderConfig(output_dir=tmp_path, capture_name="robot", min_free_disk_bytes=0))
+    recorder.annotate(CaptureOrigin("alpha", 0xBEEF).to_custom_data())
+    custom = yaml.safe_load((tmp_path / "robot" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["custom_data"]
+    assert set(custom) == {ORIGIN_KEY}
+    for log_time_ns, topic, cdr, stamp_ns in planned_messages(CapturePlan(seconds=0.2)):
+        recorder.write(topic, cdr, log_time_ns, stamp_ns)
+    recorder.close()
+    info = capture_info(tmp_path / "robot")
+    assert info.origin == CaptureOrigin("alpha", 0xBEEF) and info.received is None
+    assert "recorded by robot alpha (capture 000000000000beef)" in format_capture_info(info)
+
+
+def test_an_edge_agent_capture_names_its_robot_and_a_fresh_id_each_time(tmp_path):
+    from edge_agent.config import AgentConfig
+    from edge_agent.run import run_agent
+
+    ids = []
+    for name in ("one", "two"):
+        config = AgentConfig()
+        config.robot = "scout-7"
+        config.sim.scene, config.sim.seconds = "office", 0.5
+        config.recorder.output_dir, config.recorder.capture_name = tmp_path, name
+        config.health.console = False
+        summary = run_agent(config)
+        origin = capture_info(summary.capture_dir).origin
+        assert origin is not None and origin.robot == "scout-7"
+        ids.append(origin.capture_id)
+    assert ids[0] != ids[1]

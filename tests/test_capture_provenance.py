@@ -4,6 +4,7 @@ recorder, metadata.yaml, `edge-agent recover` and `edge-agent info`."""
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import pytest
 import yaml
@@ -14,6 +15,8 @@ from shared.capture.provenance import ORIGIN_KEY, RECEIVED_KEY, CaptureOrigin, L
 from shared.capture.recorder import McapRecorder, RecorderClosedError, RecorderConfig
 from shared.capture.recover import recover
 from tests.mcap_util import CapturePlan, planned_messages
+
+REPO = Path(__file__).resolve().parents[1]
 
 LOST = ReceivedStream("alpha", 0x1234ABCD, False, (LostSpan(20, 22, "gave up after 30 s"), LostSpan(40, 40, "robot gone")),
                       "4 messages lost")
@@ -101,3 +104,46 @@ def test_an_edge_agent_capture_names_its_robot_and_a_fresh_id_each_time(tmp_path
         assert origin is not None and origin.robot == "scout-7"
         ids.append(origin.capture_id)
     assert ids[0] != ids[1]
+
+
+def test_after_a_crash_the_capture_lists_its_open_file_and_recover_keeps_every_message_and_its_origin(tmp_path):
+    """An agent killed mid-file (here: a process that ends with os._exit, closing nothing) leaves a
+    metadata.yaml that lists every file, the one being written too, and the capture's origin. So a
+    reader names the unfinished file and asks for `edge-agent recover`, instead of reading the
+    finished files alone as if they were the whole capture (metadata.yaml used to list only
+    those); recover then gives every message that reached the disk, and keeps the origin."""
+    import subprocess
+    import sys
+    import textwrap
+
+    from shared.capture.layout import capture_files
+    from shared.errors import InputError
+    from tests.capture_compare import messages
+
+    script = textwrap.dedent(f"""
+        import os
+        from shared.capture.provenance import CaptureOrigin
+        from shared.capture.recorder import McapRecorder, RecorderConfig
+        from tests.mcap_util import CapturePlan, planned_messages
+        recorder = McapRecorder(RecorderConfig(output_dir={str(tmp_path)!r}, capture_name="crashed", min_free_disk_bytes=0,
+                                               chunk_size_bytes=16 * 1024, split_size_bytes=256 * 1024))
+        recorder.annotate(CaptureOrigin("alpha", 0xC0FFEE).to_custom_data())
+        planned = planned_messages(CapturePlan(seconds=2.0))
+        for log_time_ns, topic, cdr, stamp_ns in planned:
+            recorder.write(topic, cdr, log_time_ns, stamp_ns)
+        recorder.sync()
+        print(len(planned), recorder.stats().messages_in_closed_chunks, flush=True)
+        os._exit(0)  # no close: no footer, no final metadata.yaml
+    """)
+    done = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    written, on_disk = map(int, done.stdout.split())
+    assert on_disk == written  # synced: every message is in a chunk on disk
+    capture = tmp_path / "crashed"
+    files = capture_files(capture)
+    assert len(files) >= 2 and files == sorted(capture.glob("crashed_*.mcap"), key=lambda p: int(p.stem.split("_")[1]))
+    with pytest.raises(InputError, match=rf"{files[-1].name} has no MCAP summary .*run `edge-agent recover"):
+        capture_info(capture)
+    recover(capture)
+    assert capture_info(capture).origin == CaptureOrigin("alpha", 0xC0FFEE)
+    assert len(messages(capture)) == written

@@ -301,6 +301,9 @@ class McapRecorder:
         self._file.flush()
         self._flushed_position = self._file.tell()
         self._last_sync = time.monotonic()
+        # metadata.yaml lists every file that exists, the open one too, so that after a crash readers
+        # find the file being written (and whatever annotate() recorded) without a recover first.
+        self._write_metadata(with_open_file=True)
         log.info("recording to %s", path)
 
     def _chunk_closed(self) -> None:

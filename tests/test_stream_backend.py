@@ -390,6 +390,15 @@ def test_a_stream_cannot_be_counted_but_is_checked_at_its_end(sim_capture):
         list(reader)
 
 
+def simulated_live_args(run: Path, sim_capture: Path, port: int, *extra: str) -> list[str]:
+    """`rag3dsg live` following ROBOT's stream on loopback, with the simulated providers, into `run`."""
+    return ["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
+            "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
+            "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "20",
+            "--ingest.frame-stride", "3", "perception.segmenter:simulated", "perception.embedder:simulated",
+            "providers.vlm:simulated", "--viz.no-enabled", *extra]
+
+
 # rag3dsg live ----------------------------------------------------------------------------
 @pytest.mark.slow
 def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph(sim_capture, tmp_path):
@@ -402,12 +411,7 @@ def test_rag3dsg_live_keeps_the_stream_as_a_capture_and_builds_the_offline_graph
     n = len(agent.messages)
     codes: list[int] = []
     run = tmp_path / "live"
-    args = ["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
-            "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
-            "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "20",
-            "--ingest.frame-stride", "3", "perception.segmenter:simulated", "perception.embedder:simulated",
-            "providers.vlm:simulated", "--maintenance.min-observations", "1", "--viz.no-enabled",
-            "--progress-every-s", "0.5"]
+    args = simulated_live_args(run, sim_capture, port, "--maintenance.min-observations", "1", "--progress-every-s", "0.5")
     thread = threading.Thread(target=lambda: codes.append(rag3dsg(args)), daemon=True)
     thread.start()
     try:
@@ -442,11 +446,7 @@ def test_a_kept_capture_short_of_a_lost_range_says_so_itself_in_edge_agent_info(
     n = len(agent.messages)
     codes: list[int] = []
     run = tmp_path / "live"
-    args = ["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
-            "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
-            "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1", "--source.start-timeout-s", "20",
-            "--source.gap-give-up-s", "1.0", "--ingest.frame-stride", "3", "perception.segmenter:simulated",
-            "perception.embedder:simulated", "providers.vlm:simulated", "--viz.no-enabled"]
+    args = simulated_live_args(run, sim_capture, port, "--source.gap-give-up-s", "1.0")
     thread = threading.Thread(target=lambda: codes.append(rag3dsg(args)), daemon=True)
     thread.start()
     try:
@@ -503,11 +503,7 @@ def test_a_sigterm_while_the_run_closes_comes_after_the_capture_stream_json_and_
     publisher = threading.Thread(target=stream, daemon=True)
     publisher.start()
     try:
-        code = rag3dsg(["live", "--robot", ROBOT, "--out", str(run), "--world", str(sim_capture / "world.json"),
-                        "--source.zenoh.mode", "peer", "--source.zenoh.connect", f"tcp/127.0.0.1:{port}",
-                        "--source.zenoh.no-multicast-scouting", "--source.reorder-window-s", "0.1",
-                        "--source.start-timeout-s", "20", "--ingest.frame-stride", "3", "perception.segmenter:simulated",
-                        "perception.embedder:simulated", "providers.vlm:simulated", "--viz.no-enabled"])
+        code = rag3dsg(simulated_live_args(run, sim_capture, port))
     finally:
         publisher.join(30)
         agent.close()

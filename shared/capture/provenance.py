@@ -19,9 +19,10 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import asdict, dataclass, field
-from typing import Mapping, Optional
+from typing import Callable, Mapping, Optional, TypeVar
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 RECEIVED_KEY = "rag3dsg.received"
 """metadata.yaml custom_data key of a received capture's record (a JSON object)."""
@@ -42,16 +43,8 @@ class CaptureOrigin:
     @classmethod
     def from_custom_data(cls, custom: Mapping[str, str]) -> Optional[CaptureOrigin]:
         """The record, None where there is none; a malformed one is named in a warning and left out."""
-        text = custom.get(ORIGIN_KEY)
-        if not text:
-            return None
-        try:
-            record = json.loads(text)
-            return cls(robot=str(record["robot"]), capture_id=int(record["capture_id"], 16))
-        except (ValueError, TypeError, KeyError, AttributeError) as exc:
-            log.warning("metadata.yaml custom_data %s is not a capture origin (%s); left out", ORIGIN_KEY,
-                        type(exc).__name__)
-            return None
+        return _read(custom, ORIGIN_KEY, "a capture origin",
+                     lambda r: cls(robot=str(r["robot"]), capture_id=int(r["capture_id"], 16)))
 
     def describe(self) -> str:
         return f"recorded by robot {self.robot} (capture {self.capture_id:016x})"
@@ -98,19 +91,10 @@ class ReceivedStream:
     @classmethod
     def from_custom_data(cls, custom: Mapping[str, str]) -> Optional[ReceivedStream]:
         """The record, None where there is none; a malformed one is named in a warning and left out."""
-        text = custom.get(RECEIVED_KEY)
-        if not text:
-            return None
-        try:
-            record = json.loads(text)
-            capture = record["capture_id"]
-            return cls(robot=str(record["robot"]), capture_id=None if capture is None else int(capture, 16),
-                       complete=bool(record["complete"]), problem=str(record.get("problem", "")),
-                       lost=tuple(LostSpan(int(first), int(last), str(reason)) for first, last, reason in record["lost"]))
-        except (ValueError, TypeError, KeyError, AttributeError) as exc:
-            log.warning("metadata.yaml custom_data %s is not a received-stream record (%s); left out", RECEIVED_KEY,
-                        type(exc).__name__)
-            return None
+        return _read(custom, RECEIVED_KEY, "a received-stream record", lambda r: cls(
+            robot=str(r["robot"]), capture_id=None if r["capture_id"] is None else int(r["capture_id"], 16),
+            complete=bool(r["complete"]), problem=str(r.get("problem", "")),
+            lost=tuple(LostSpan(int(first), int(last), str(reason)) for first, last, reason in r["lost"])))
 
     def describe(self, most_listed: int = 5) -> str:
         capture = "no capture" if self.capture_id is None else f"capture {self.capture_id:016x}"
@@ -127,3 +111,15 @@ class ReceivedStream:
         if self.problem:
             text += f"; {self.problem}"
         return text + "; the robot's own files are the record"
+
+
+def _read(custom: Mapping[str, str], key: str, what: str, build: Callable[[dict], T]) -> Optional[T]:
+    """`build(record)` of the JSON object under `key`; None where there is none or it is malformed (with a warning)."""
+    text = custom.get(key)
+    if not text:
+        return None
+    try:
+        return build(json.loads(text))
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        log.warning("metadata.yaml custom_data %s is not %s (%s); left out", key, what, type(exc).__name__)
+        return None

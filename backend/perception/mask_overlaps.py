@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.geometry import largest_level_plane, robust_longest_side
-from backend.perception.support_plane import SupportPlaneConfig
+from backend.geometry import robust_longest_side
+from backend.perception.support_plane import SupportPlaneConfig, fit_level_plane
 from backend.perception.yolox import BoxDetection
 from shared.camera import CameraIntrinsics
 
@@ -46,7 +46,7 @@ def return_supporter_surfaces(
     over, wrong for the strip of table top in front of a chair pushed under the table: the chair's
     box covers it, its depth band takes it, and the chair node came to hold the table top (a cup
     and a book were "on" the chair, 7-Scenes kitchen). The level plane of the larger mask (its
-    largest within `max_tilt_deg` of `up`, fitted as in `cut_support_plane`) is its top; a smaller
+    largest within `max_tilt_deg` of `up`, `fit_level_plane` as `cut_support_plane` uses it) is its top; a smaller
     mask that also holds other pixels gives up the ones on that top. A mask the removal empties is
     left as it was. Masks are full-image bool arrays; the result has the same order.
     """
@@ -65,9 +65,7 @@ def return_supporter_surfaces(
         others = [k for k, m in enumerate(masks) if k != index and int(m.sum()) < size and (m & large).any()]
         if not others:
             continue
-        tolerance = plane_config.distance_m + plane_config.distance_rel * float(np.median(points[:, 2]))
-        plane = largest_level_plane(points[::step], up, tolerance, plane_config.max_tilt_deg, plane_config.max_planes,
-                                    plane_config.ransac_iterations, seed=plane_config.seed)
+        plane, tolerance = fit_level_plane(points, up, plane_config)
         if plane is None:
             continue
         for k in others:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.geometry import largest_level_plane
+from backend.geometry import LevelPlane, largest_level_plane
 from shared.camera import CameraIntrinsics
 
 
@@ -40,6 +40,16 @@ class SupportPlaneConfig:
     """The plane is fitted to at most about this many of the mask's pixels (a regular subset)."""
 
 
+def fit_level_plane(points: np.ndarray, up: np.ndarray, config: SupportPlaneConfig) -> tuple[LevelPlane | None, float]:
+    """The largest level plane of a mask's points (camera frame, N x 3; fitted to about
+    `max_points` of them) and the inlier distance it was fitted with, which grows with depth."""
+    tolerance = config.distance_m + config.distance_rel * float(np.median(points[:, 2]))
+    fit = points[:: max(1, len(points) // config.max_points)]
+    plane = largest_level_plane(fit, up, tolerance, config.max_tilt_deg, config.max_planes, config.ransac_iterations,
+                                seed=config.seed)
+    return plane, tolerance
+
+
 def cut_support_plane(
     depth_m: np.ndarray,
     component: np.ndarray,
@@ -65,10 +75,7 @@ def cut_support_plane(
     if len(vs) < 3:
         return component
     points = intrinsics.backproject(us, vs, depth_m[vs, us])
-    tolerance = config.distance_m + config.distance_rel * float(np.median(points[:, 2]))
-    fit = points[:: max(1, len(points) // config.max_points)]
-    plane = largest_level_plane(fit, up, tolerance, config.max_tilt_deg, config.max_planes, config.ransac_iterations,
-                                seed=config.seed)
+    plane, tolerance = fit_level_plane(points, up, config)
     if plane is None:
         return component
     height = plane.height(points)  # metres above the plane
@@ -81,4 +88,3 @@ def cut_support_plane(
     rest = component.copy()
     rest[vs[on_plane], us[on_plane]] = False
     return rest
-

@@ -35,7 +35,7 @@ from backend.ingest.sources import MessageSource, RawMessage, header_stamp_ns
 from backend.pipeline import BuildConfig, BuildResult, build_graph
 from backend.preflight import check_models, check_simulated
 from shared.atomic_file import atomic_path
-from shared.capture.provenance import LostSpan, ReceivedStream
+from shared.capture.provenance import ReceivedStream
 from shared.interrupts import uninterrupted
 from shared.capture.recorder import McapRecorder, RecorderConfig
 from shared.progress import describe, is_terminal
@@ -242,7 +242,7 @@ def _record_the_end(robot: str, out: Path, stream: LiveSourceStats, kept: _Keep,
     complete = stream.complete and final == "complete"
     if not recorder.closed:
         recorder.annotate(ReceivedStream(
-            robot, stream.capture_id, complete, tuple(LostSpan(r.first_seq, r.last_seq, r.reason) for r in stream.lost),
+            robot, stream.capture_id, complete, tuple(stream.lost),
             "" if complete else (describe_incompleteness(stream) if final == "complete" else problem)).to_custom_data())
     recorder.close()
     summary = {"robot": robot, "complete": complete,

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import tyro
 
+from shared.capture.provenance import LostSpan
 from shared.topics import validate_robot_name
 from shared.zenoh_session import ZenohConfig
 from shared.errors import ConfigError
@@ -83,20 +84,9 @@ class LiveSourceConfig:
                 raise ConfigError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
 
 
-@dataclass
-class LostRange:
-    """Messages the source gave up on (reported, then skipped)."""
-
-    first_seq: int
-    """First sequence number lost."""
-    last_seq: int
-    """Last one (inclusive)."""
-    reason: str
-    """Why: the agent did not have them in time, or the robot went away."""
-
-    @property
-    def count(self) -> int:
-        return self.last_seq - self.first_seq + 1
+LostRange = LostSpan
+"""Messages the source gave up on (reported, then skipped): the same record the received capture
+keeps in its metadata.yaml (shared/capture/provenance.py)."""
 
 
 @dataclass

@@ -55,9 +55,11 @@ class LostSpan:
     """Messages of the robot's capture that never arrived, by the stream's sequence numbers."""
 
     first_seq: int
+    """First sequence number lost."""
     last_seq: int
-    """Inclusive."""
+    """Last one (inclusive)."""
     reason: str = ""
+    """Why: the agent did not have them in time, or the robot went away."""
 
     @property
     def count(self) -> int:
